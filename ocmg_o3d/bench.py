@@ -1,0 +1,205 @@
+"""Benchmark runner: estimators x shapes x protocol variants -> tables and a PGP plot.
+
+Estimators are named:
+
+- ``o3d-k<K>``: Open3D ``estimate_normals`` (KNN K) + ``orient_normals_consistent_tangent_plane(K)``;
+- ``o3d-pca<K>-mst<M>``: the same with separate sizes (the authors' setting is ``o3d-pca112-mst10``);
+- ``init``: ocmg_o3d's data-driven initialiser (:func:`ocmg_o3d.estimate_initial_normals`).
+
+The Open3D baselines are called as a user would (raw coordinates, float64),
+except that the MST runs on a copy jittered by 1e-6 of the bounding-box
+diagonal, without which Open3D needs minutes per cloud on planar parts.
+"""
+
+from __future__ import annotations
+
+import json
+import re
+import time
+from concurrent.futures import ProcessPoolExecutor
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Callable, Sequence
+
+import numpy as np
+
+from . import metrics, protocol
+
+__all__ = ["Estimator", "get_estimator", "run_benchmark", "render_markdown", "plot_pgp"]
+
+
+@dataclass(frozen=True)
+class Estimator:
+    """A named normal estimator ``fn(points (N,3) float64, seed) -> normals (N,3)``."""
+
+    name: str
+    fn: Callable[[np.ndarray, int], np.ndarray]
+    description: str
+
+
+def _o3d_pca_mst(points: np.ndarray, k_pca: int, k_mst: int, seed: int) -> np.ndarray:
+    import open3d as o3d
+
+    pc = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(points))
+    pc.estimate_normals(o3d.geometry.KDTreeSearchParamKNN(k_pca))
+    diag = float(np.linalg.norm(np.ptp(points, axis=0)))
+    jit = points + np.random.default_rng(seed).normal(scale=1e-6 * diag, size=points.shape)
+    pj = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(jit))
+    pj.normals = pc.normals
+    pj.orient_normals_consistent_tangent_plane(k_mst)
+    return np.asarray(pj.normals, dtype=np.float64).copy()
+
+
+def get_estimator(name: str) -> Estimator:
+    """Resolve an estimator name (see the module docstring)."""
+    m = re.fullmatch(r"o3d-k(\d+)", name)
+    if m:
+        k = int(m.group(1))
+        return Estimator(name, lambda p, s: _o3d_pca_mst(p, k, k, s), f"Open3D PCA k={k} + MST k={k}")
+    m = re.fullmatch(r"o3d-pca(\d+)-mst(\d+)", name)
+    if m:
+        k, km = int(m.group(1)), int(m.group(2))
+        return Estimator(name, lambda p, s: _o3d_pca_mst(p, k, km, s), f"Open3D PCA k={k} + MST k={km}")
+    if name == "init":
+        from .initializer import estimate_initial_normals
+
+        return Estimator(name, lambda p, s: estimate_initial_normals(p, seed=s),
+                         "ocmg_o3d data-driven PCA + MST initialiser")
+    raise ValueError(f"unknown estimator {name!r}; use o3d-k<K>, o3d-pca<K>-mst<M> or init")
+
+
+def _run_shape(shape, estimators: Sequence[str], variants: Sequence[str], n_points: int, seed: int):
+    rows, angles = [], {}
+    ests = [get_estimator(e) for e in estimators]
+    for sample in protocol.make_variants(shape, variants, n_points=n_points, seed=seed):
+        for est in ests:
+            t0 = time.perf_counter()
+            normals = est.fn(sample.points, seed)
+            dt = time.perf_counter() - t0
+            sc, ang = metrics.score(normals, sample, return_angles=True)
+            rows.append({"estimator": est.name, "shape": sample.shape, "variant": sample.variant,
+                         "seconds": dt, "n_points": len(sample.points), **sc.as_dict()})
+            angles[(est.name, sample.shape, sample.variant)] = {
+                k: v.astype(np.float32) for k, v in ang.items()}
+    return rows, angles
+
+
+def run_benchmark(shapes: Sequence, estimators: Sequence[str], *, variants: Sequence[str] = protocol.VARIANTS,
+                  n_points: int = 100_000, seed: int = 0, jobs: int = 1, progress: bool = True):
+    """Run ``estimators`` over ``shapes`` x ``variants``.
+
+    Returns
+    -------
+    rows : list of dict
+        One per (estimator, shape, variant): the :class:`~ocmg_o3d.metrics.ShapeScore`
+        fields plus ``seconds`` and ``n_points``.
+    angles : dict
+        ``(estimator, shape, variant) -> {"rmse_u", "rmse_o", "cnd_u", "cnd_o": float32 angles}``.
+    """
+    from tqdm import tqdm
+
+    for e in estimators:
+        get_estimator(e)  # fail fast on a bad name
+    rows, angles = [], {}
+    bar = tqdm(total=len(shapes), desc="bench shapes", disable=not progress)
+    if jobs <= 1:
+        for s in shapes:
+            r, a = _run_shape(s, estimators, variants, n_points, seed)
+            rows += r
+            angles.update(a)
+            bar.update()
+    else:
+        import multiprocessing as mp
+
+        with ProcessPoolExecutor(jobs, mp_context=mp.get_context("spawn")) as ex:
+            futs = [ex.submit(_run_shape, s, list(estimators), list(variants), n_points, seed) for s in shapes]
+            for f in futs:
+                r, a = f.result()
+                rows += r
+                angles.update(a)
+                bar.update()
+    bar.close()
+    return rows, angles
+
+
+def _table(rows, estimators, variants, metric_pair, title):
+    head = ["Method"] + [f"{m} {v}" for m in ("RMSE", "CND") for v in list(variants) + ["Avg"]]
+    out = [f"**{title}**", "", "| " + " | ".join(head) + " | sec/100K | flipped |",
+           "|" + "---|" * (len(head) + 2)]
+    for est in estimators:
+        er = [r for r in rows if r["estimator"] == est]
+        cells = []
+        for key in metric_pair:
+            per_v = [np.mean([r[key] for r in er if r["variant"] == v]) for v in variants]
+            cells += [f"{x:.2f}" for x in per_v] + [f"**{np.mean(per_v):.2f}**"]
+        sec = np.mean([r["seconds"] * 1e5 / r["n_points"] for r in er])
+        flips = sum(bool(r["flipped"]) for r in er)
+        out.append(f"| {est} | " + " | ".join(cells) + f" | {sec:.1f} | {flips}/{len(er)} |")
+    return "\n".join(out)
+
+
+def summary(rows, estimators, variants=protocol.VARIANTS) -> dict:
+    """``{estimator: {metric: 6-variant average of per-variant shape means}}``."""
+    out = {}
+    for est in estimators:
+        er = [r for r in rows if r["estimator"] == est]
+        out[est] = {k: float(np.mean([np.mean([r[k] for r in er if r["variant"] == v]) for v in variants]))
+                    for k in ("rmse_u", "rmse_o", "cnd_u", "cnd_o", "auc_u", "auc_o")}
+        out[est]["sec_per_100k"] = float(np.mean([r["seconds"] * 1e5 / r["n_points"] for r in er]))
+    return out
+
+
+def render_markdown(rows, estimators, variants=protocol.VARIANTS) -> str:
+    """The paper's table layout, unoriented and oriented, as markdown."""
+    shapes = sorted({r["shape"] for r in rows})
+    parts = [
+        _table(rows, estimators, variants, ("rmse_u", "cnd_u"), "Unoriented normals (degrees, 0-90)"),
+        "",
+        _table(rows, estimators, variants, ("rmse_o", "cnd_o"), "Oriented normals (degrees, 0-180)"),
+        "",
+        f"Shapes ({len(shapes)}): {', '.join(shapes)}. Each cell: mean over shapes of the per-shape "
+        "RMSE on the fixed 5000-point subset. `flipped`: clouds whose normals were mostly reversed and "
+        "were flipped as a whole before oriented scoring.",
+    ]
+    est_names = {e: get_estimator(e).description for e in estimators}
+    parts += ["", "Estimators: " + "; ".join(f"`{k}` = {v}" for k, v in est_names.items()) + "."]
+    return "\n".join(parts)
+
+
+def per_shape_markdown(rows, estimators, key: str = "rmse_o") -> str:
+    """Per-shape table of one metric (averaged over variants)."""
+    shapes = sorted({r["shape"] for r in rows})
+    out = [f"| shape | " + " | ".join(estimators) + " |", "|" + "---|" * (len(estimators) + 1)]
+    for s in shapes:
+        cells = [np.mean([r[key] for r in rows if r["shape"] == s and r["estimator"] == e]) for e in estimators]
+        out.append(f"| {s} | " + " | ".join(f"{c:.2f}" for c in cells) + " |")
+    return "\n".join(out)
+
+
+def plot_pgp(angles, estimators, path) -> None:
+    """PGP-alpha curves (unoriented and oriented, all clouds pooled) to ``path`` (PNG)."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, axes = plt.subplots(1, 2, figsize=(11, 4))
+    for ax, key, top in ((axes[0], "rmse_u", 90.0), (axes[1], "rmse_o", 180.0)):
+        for est in estimators:
+            a = np.concatenate([v[key] for (e, _, _), v in angles.items() if e == est])
+            x, y = metrics.pgp_curve(a, max_angle=top)
+            ax.plot(x, 100 * y, label=f"{est} (AUC {metrics.pgp_auc(a, max_angle=top):.3f})")
+        ax.set_xlabel("angle threshold alpha (degrees)")
+        ax.set_ylabel("PGP(alpha) %")
+        ax.set_title("unoriented" if key == "rmse_u" else "oriented")
+        ax.set_xlim(0, top if key == "rmse_u" else 90)
+        ax.grid(alpha=0.3)
+        ax.legend(fontsize=8, loc="lower right")
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+
+
+def save_results(rows, path) -> None:
+    """Write the raw rows as JSON (tables can be re-rendered from it)."""
+    Path(path).write_text(json.dumps(rows, indent=0))

@@ -1,0 +1,278 @@
+"""Data-driven PCA + MST initial normals (array core).
+
+Pipeline, all in float64 on a recentred, unit-diagonal copy of the points:
+
+1. exact duplicates are merged (their normal is shared);
+2. the neighbourhood size ``k`` comes from the data: a noise statistic
+   (thickness of small neighbourhoods, :func:`noise_statistic`) is mapped to
+   ``k`` by a rule fitted on the train split (:func:`choose_k`);
+3. PCA normals with Open3D's KD-tree (``estimate_normals``);
+4. connected components of the k-nearest-neighbour graph are found and each
+   one is oriented on its own with Open3D's
+   ``orient_normals_consistent_tangent_plane`` (Hoppe's MST), run on a copy
+   jittered by 1e-6 of the diagonal, which avoids qhull's degenerate and
+   very slow cases on planar parts (249 s -> 4 s on fandisk);
+5. each component is then flipped as a whole to point outward, judged by
+   the sign of its divergence-theorem volume ``sum_i (p_i - c) . n_i a_i``.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from scipy.sparse import coo_matrix
+from scipy.sparse.csgraph import breadth_first_order, connected_components, minimum_spanning_tree
+from scipy.spatial import cKDTree
+
+from ._validation import as_points, check_spans_plane
+
+__all__ = ["InitInfo", "noise_statistic", "choose_k", "estimate_initial_normals", "initial_normals"]
+
+#: Points per component below which Open3D's MST is not used (own MST instead).
+_MIN_O3D_COMPONENT = 64
+_STAT_K = 24
+_GRAPH_K = 8
+
+
+@dataclass(frozen=True)
+class InitInfo:
+    """What the initialiser decided (returned with ``return_info=True``).
+
+    Attributes
+    ----------
+    k : int
+        PCA neighbourhood size used.
+    k_mst : int
+        Neighbourhood size of the MST graph.
+    noise_statistic : float
+        Value of :func:`noise_statistic` (NaN when ``k`` was given).
+    n_unique : int
+        Number of distinct points.
+    n_components : int
+        Connected components oriented separately.
+    flipped_components : int
+        Components flipped to point outward after the MST.
+    """
+
+    k: int
+    k_mst: int
+    noise_statistic: float
+    n_unique: int
+    n_components: int
+    flipped_components: int
+
+
+def noise_statistic(points: np.ndarray, *, seed: int = 0, n_queries: int = 2000,
+                    k: int = _STAT_K) -> float:
+    """Median relative thickness of small neighbourhoods.
+
+    For ``n_queries`` random points, with ``l0 <= l1 <= l2`` the eigenvalues
+    of the covariance of their ``k`` nearest neighbours, the statistic is the
+    median of ``sqrt(l0 / (l1 + l2))``: near 0 on a clean smooth surface,
+    growing with the noise-to-spacing ratio. Scale invariant.
+
+    Parameters
+    ----------
+    points : ndarray, shape (N, 3), float64
+        Distinct points.
+    seed : int, default 0
+    n_queries : int, default 2000
+    k : int, default 24
+    """
+    n = len(points)
+    k = min(k, n)
+    rng = np.random.default_rng(seed)
+    q = rng.choice(n, size=min(n, n_queries), replace=False)
+    _, nb = cKDTree(points).query(points[q], k=k)
+    x = points[nb.reshape(len(q), k)]
+    x = x - x.mean(axis=1, keepdims=True)
+    ev = np.linalg.eigvalsh(np.einsum("nki,nkj->nij", x, x) / k)
+    denom = ev[:, 1] + ev[:, 2]
+    ratio = np.sqrt(np.clip(ev[:, 0], 0, None) / np.where(denom > 0, denom, np.inf))
+    return float(np.median(ratio))
+
+
+def choose_k(stat: float, n_points: int) -> int:
+    """Map the noise statistic to a PCA neighbourhood size.
+
+    ``k = exp(6.86) * stat ** 1.89`` clamped to ``[12, min(n_points, 384)]``:
+    a power law fitted on the train split by ``scripts/calibrate_k.py``
+    (mean unoriented PCA RMSE over 28 shapes x 6 variants: 12.25 deg with
+    this rule, 11.90 deg for the per-cloud best k of the grid, 18.75 deg
+    for a fixed k = 30).
+    """
+    k = np.exp(_K_LOG_A) * max(float(stat), 1e-6) ** _K_B
+    return int(np.clip(round(k), min(12, n_points), max(min(12, n_points), min(n_points, 384))))
+
+
+# fitted on the train split, see choose_k
+_K_LOG_A, _K_B = 6.86, 1.89
+
+
+def _knn_graph(points: np.ndarray, k: int):
+    k = min(k + 1, len(points))
+    dist, nb = cKDTree(points).query(points, k=k)
+    rows = np.repeat(np.arange(len(points)), k - 1)
+    cols = nb[:, 1:].ravel()
+    return rows, cols, dist[:, 1:]
+
+
+def _orient_small(points: np.ndarray, normals: np.ndarray) -> np.ndarray:
+    """Hoppe-style MST propagation with scipy, for components too small for Open3D."""
+    n = len(points)
+    if n == 1:
+        return normals
+    rows, cols, _ = _knn_graph(points, min(8, n - 1))
+    w = 1.0 - np.abs(np.einsum("ij,ij->i", normals[rows], normals[cols])) + 1e-9
+    g = coo_matrix((w, (rows, cols)), shape=(n, n)).tocsr()
+    tree = minimum_spanning_tree(g + g.T)
+    tree = tree + tree.T
+    order, pred = breadth_first_order(tree, 0, directed=False)
+    out = normals.copy()
+    for i in order[1:]:
+        if out[i] @ out[pred[i]] < 0:
+            out[i] = -out[i]
+    return out
+
+
+def _orient_o3d(points: np.ndarray, normals: np.ndarray, k_mst: int, seed: int) -> np.ndarray:
+    import open3d as o3d
+
+    diag = float(np.linalg.norm(np.ptp(points, axis=0)))
+    rng = np.random.default_rng(seed)
+    jittered = points + rng.normal(scale=1e-6 * max(diag, 1e-12), size=points.shape)
+    pc = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(jittered))
+    pc.normals = o3d.utility.Vector3dVector(normals)
+    pc.orient_normals_consistent_tangent_plane(int(min(k_mst, len(points) - 1)))
+    out = np.asarray(pc.normals, dtype=np.float64).copy()
+    # Open3D only flips signs; guard against anything else
+    if out.shape != normals.shape or not np.allclose(np.abs(np.einsum("ij,ij->i", out, normals)), 1.0,
+                                                     atol=1e-6):
+        raise RuntimeError("Open3D's MST orientation changed more than normal signs")
+    return out
+
+
+def _pca_o3d(points: np.ndarray, k: int) -> np.ndarray:
+    import open3d as o3d
+
+    pc = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(points))
+    pc.estimate_normals(o3d.geometry.KDTreeSearchParamKNN(int(k)))
+    n = np.asarray(pc.normals, dtype=np.float64).copy()
+    length = np.linalg.norm(n, axis=1)
+    if not np.isfinite(n).all() or (length < 0.5).any():
+        raise RuntimeError("Open3D's estimate_normals returned invalid normals")
+    return n / length[:, None]
+
+
+def estimate_initial_normals(points, *, k: int | None = None, k_mst: int | None = None,
+                             seed: int = 0, return_info: bool = False):
+    """Oriented PCA + MST normals for an ``(N, 3)`` array.
+
+    Parameters
+    ----------
+    points : array_like, shape (N, 3)
+        Any real dtype; computed in float64. Must be finite, N >= 3, and
+        span a plane.
+    k : int, optional
+        PCA neighbourhood size. Default: chosen from the data
+        (:func:`noise_statistic`, :func:`choose_k`).
+    k_mst : int, optional
+        Neighbourhood size of the MST graph. Default: ``min(k, 30)``
+        with a floor of 10.
+    seed : int, default 0
+        Seeds the query sample of the noise statistic and the jitter of the
+        MST copy.
+    return_info : bool, default False
+        Also return an :class:`InitInfo`.
+
+    Returns
+    -------
+    normals : ndarray, shape (N, 3), float64
+        Unit normals, same order as ``points``.
+    info : InitInfo
+        Only with ``return_info=True``.
+
+    Raises
+    ------
+    ValueError
+        Non-finite coordinates, fewer than 3 points, all points identical or
+        collinear, or a non-positive ``k``.
+    """
+    pts = as_points(points, min_points=3)
+    check_spans_plane(pts)
+    for name, val in (("k", k), ("k_mst", k_mst)):
+        if val is not None and (int(val) != val or val < 3):
+            raise ValueError(f"{name} must be an integer >= 3; got {val!r}")
+    lo, hi = pts.min(axis=0), pts.max(axis=0)
+    centre = (lo + hi) / 2.0
+    scale = float(np.linalg.norm(hi - lo))
+    q = (pts - centre) / scale
+    uq, inverse = np.unique(q, axis=0, return_inverse=True)
+    inverse = inverse.reshape(-1)
+    n = len(uq)
+    if n < 3:
+        raise ValueError(f"points have only {n} distinct positions; need at least 3")
+    stat = float("nan")
+    if k is None:
+        stat = noise_statistic(uq, seed=seed)
+        k = choose_k(stat, n)
+    k = int(min(k, n))
+    k_mst = int(min(k_mst if k_mst is not None else max(10, min(k, 30)), n - 1))
+    normals = _pca_o3d(uq, max(k, 3))
+
+    rows, cols, _ = _knn_graph(uq, _GRAPH_K)
+    graph = coo_matrix((np.ones(len(rows)), (rows, cols)), shape=(n, n))
+    n_comp, label = connected_components(graph, directed=False)
+    # the k-th neighbour distance as a per-point area proxy for the volume test
+    spacing = np.asarray(cKDTree(uq).query(uq, k=min(_GRAPH_K + 1, n))[0])[:, -1]
+    area = spacing * spacing
+    flipped = 0
+    for c in range(n_comp):
+        sel = np.flatnonzero(label == c)
+        p, nn = uq[sel], normals[sel]
+        if len(sel) >= _MIN_O3D_COMPONENT:
+            nn = _orient_o3d(p, nn, k_mst, seed + c)
+        else:
+            nn = _orient_small(p, nn)
+        vol = float(np.sum(np.einsum("ij,ij->i", p - p.mean(axis=0), nn) * area[sel]))
+        if vol < 0:
+            nn = -nn
+            flipped += 1
+        normals[sel] = nn
+    out = normals[inverse]
+    if return_info:
+        return out, InitInfo(k, k_mst, stat, n, int(n_comp), flipped)
+    return out
+
+
+def initial_normals(pcd, *, k: int | None = None, k_mst: int | None = None, seed: int = 0):
+    """Oriented initial normals of a point cloud: data-driven PCA + MST.
+
+    Parameters
+    ----------
+    pcd : open3d.geometry.PointCloud, open3d.t.geometry.PointCloud or ndarray (N, 3)
+        Input cloud; not modified.
+    k : int, optional
+        PCA neighbourhood size; default chosen from the data.
+    k_mst : int, optional
+        MST graph neighbourhood size; default ``clip(k, 10, 30)``.
+    seed : int, default 0
+
+    Returns
+    -------
+    Same type as ``pcd``
+        A new cloud with the same points in the same order (and the same
+        other attributes) carrying unit float64 normals; for an array input,
+        the ``(N, 3) float64`` normals.
+
+    Raises
+    ------
+    TypeError, ValueError
+        For unsupported input, non-finite or too few points, or degenerate
+        (identical / collinear) clouds.
+    """
+    from ._o3d import cloud_points, with_normals
+
+    pts = cloud_points(pcd, min_points=3)
+    return with_normals(pcd, estimate_initial_normals(pts, k=k, k_mst=k_mst, seed=seed))

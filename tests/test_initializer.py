@@ -1,0 +1,163 @@
+import subprocess
+import sys
+import textwrap
+
+import numpy as np
+import pytest
+
+import ocmg_o3d
+from ocmg_o3d import metrics, protocol
+from ocmg_o3d.initializer import choose_k, estimate_initial_normals, noise_statistic
+
+from conftest import sphere_points
+
+
+def _score(name, variant, n=20_000):
+    s = next(protocol.make_variants(name, (variant,), n_points=n, seed=0))
+    normals, info = estimate_initial_normals(s.points, return_info=True)
+    sc = metrics.score(normals, s, subset=False)
+    wrong = (metrics.angle_errors(normals, s.normals, oriented=True) > 90).mean()
+    return sc, wrong, info
+
+
+# (shape, variant, max unoriented RMSE deg, max fraction wrongly oriented)
+CASES = [
+    ("sphere_analytic", "clean", 1.0, 0.0),
+    ("sphere_analytic", "med", 6.0, 0.001),
+    ("sphere_analytic", "high", 10.0, 0.01),
+    ("torus_analytic", "clean", 2.0, 0.0),
+    ("torus_analytic", "med", 10.0, 0.01),
+    # the train-fitted k rule favours small k (sharp CAD features): 4.9 deg measured here,
+    # where k=48 would give 1.2 deg on this smooth capsule
+    ("cylinder_analytic", "low", 6.0, 0.001),
+    ("cube_analytic_smooth", "clean", 6.0, 0.005),
+]
+
+
+@pytest.mark.parametrize("name,variant,max_rmse,max_wrong", CASES)
+def test_accuracy_and_orientation_on_analytic_shapes(name, variant, max_rmse, max_wrong):
+    sc, wrong, info = _score(name, variant)
+    assert sc.rmse_u <= max_rmse, f"{name}/{variant}: unoriented RMSE {sc.rmse_u:.2f} > {max_rmse} (k={info.k})"
+    assert wrong <= max_wrong, f"{name}/{variant}: {100 * wrong:.2f} % wrongly oriented > {100 * max_wrong} %"
+    assert not sc.flipped, f"{name}/{variant}: normals point inward as a whole"
+
+
+def test_k_grows_with_noise():
+    ks = [_score("sphere_analytic", v, n=10_000)[2].k for v in ("clean", "med", "high")]
+    assert ks[0] < ks[1] < ks[2], f"k should grow with noise, got {ks}"
+    assert choose_k(0.0, 1000) == 12 and choose_k(1.0, 10**6) == 384 and choose_k(0.5, 50) == 50
+
+
+def test_noise_statistic_is_scale_invariant():
+    p, _ = sphere_points(5000, np.random.default_rng(0))
+    p = p + np.random.default_rng(1).normal(scale=0.01, size=p.shape)
+    a, b = noise_statistic(p), noise_statistic(p * 1000.0 + 7.0)
+    assert abs(a - b) < 1e-9 * max(a, 1), f"{a} vs {b}"
+
+
+def test_two_separate_spheres_both_outward():
+    rng = np.random.default_rng(0)
+    p1, n1 = sphere_points(8000, rng)
+    p2, n2 = sphere_points(8000, rng, radius=0.5)
+    p = np.concatenate([p1, p2 + [4.0, 0, 0]])
+    truth = np.concatenate([n1, n2])
+    normals, info = estimate_initial_normals(p, return_info=True)
+    cos = np.einsum("ij,ij->i", normals, truth)
+    assert info.n_components == 2
+    assert (cos[:8000] > 0).mean() > 0.999 and (cos[8000:] > 0).mean() > 0.999, \
+        f"outward fractions {(cos[:8000] > 0).mean():.4f}, {(cos[8000:] > 0).mean():.4f}"
+
+
+def test_recentring_survey_offset_gives_same_normals():
+    p, n = sphere_points(10_000, np.random.default_rng(0))
+    base = estimate_initial_normals(p)
+    moved = estimate_initial_normals(p + np.array([5e6, -5e6, 5e6]))
+    ang = metrics.angle_errors(moved, base, oriented=True)
+    assert ang.max() < 0.05, f"offset by 5e6 changed normals by up to {ang.max():.4f} deg"
+
+
+def test_big_flat_part_finishes_fast():
+    # an exact planar grid (qhull's slow degenerate case) plus a dome; bound, not a benchmark
+    code = textwrap.dedent("""
+        import numpy as np, time
+        from ocmg_o3d import estimate_initial_normals
+        g = np.linspace(-1, 1, 200)
+        X, Y = np.meshgrid(g, g)
+        plane = np.stack([X.ravel(), Y.ravel(), np.zeros(X.size)], 1)
+        rng = np.random.default_rng(0)
+        v = rng.normal(size=(20000, 3)); v[:, 2] = np.abs(v[:, 2]); v /= np.linalg.norm(v, axis=1, keepdims=True)
+        p = np.concatenate([plane, 0.8 * v])
+        t = time.time(); n = estimate_initial_normals(p)
+        assert np.isfinite(n).all()
+        print(round(time.time() - t, 2))
+    """)
+    r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
+    assert r.returncode == 0, r.stderr[-2000:]
+
+
+def test_exactly_coplanar_cloud_gets_one_consistent_normal():
+    rng = np.random.default_rng(0)
+    p = np.concatenate([rng.uniform(-1, 1, (3000, 2)), np.zeros((3000, 1))], 1)
+    n = estimate_initial_normals(p)
+    assert np.allclose(np.abs(n[:, 2]), 1, atol=1e-9)
+    assert abs(n[:, 2].sum()) == pytest.approx(3000), "coplanar normals not consistently signed"
+
+
+def test_duplicates_share_normals_and_keep_order():
+    p, truth = sphere_points(4000, np.random.default_rng(0))
+    order = np.random.default_rng(1).permutation(12000)
+    pp = np.concatenate([p, p, p])[order]
+    n = estimate_initial_normals(pp)
+    t = np.concatenate([truth, truth, truth])[order]
+    assert n.shape == pp.shape
+    assert (np.einsum("ij,ij->i", n, t) > 0.99).mean() > 0.999
+
+
+def test_deterministic_for_seed():
+    s = next(protocol.make_variants("torus_analytic", ("med",), n_points=10_000))
+    a = estimate_initial_normals(s.points, seed=5)
+    b = estimate_initial_normals(s.points, seed=5)
+    assert np.array_equal(a, b)
+
+
+@pytest.mark.parametrize("bad,match", [
+    (np.zeros((0, 3)), "0 points"),
+    (np.zeros((2, 3)), "2 points; need at least 3"),
+    (np.ones((50, 3)), "identical"),
+    (np.outer(np.arange(50.0), [1, 2, 3]), "collinear"),
+    (np.array([[0, 0, 0], [1, 0, 0], [0, 1, 0], [np.nan, 0, 0]]), "NaN or Inf"),
+    (np.zeros((5, 2)), r"shape \(N, 3\)"),
+])
+def test_bad_input_raises_clear_error(bad, match):
+    with pytest.raises(ValueError, match=match):
+        estimate_initial_normals(bad)
+
+
+def test_bad_k_rejected():
+    p, _ = sphere_points(100, np.random.default_rng(0))
+    with pytest.raises(ValueError, match="k must be an integer >= 3"):
+        estimate_initial_normals(p, k=0)
+
+
+def test_open3d_layer_returns_callers_type_and_same_points():
+    import open3d as o3d
+
+    p, truth = sphere_points(3000, np.random.default_rng(0))
+    p = p + 1e3
+    pcd = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(p))
+    pcd.colors = o3d.utility.Vector3dVector(np.full_like(p, 0.5))
+    out = ocmg_o3d.initial_normals(pcd)
+    assert isinstance(out, o3d.geometry.PointCloud) and out is not pcd
+    assert not pcd.has_normals(), "input cloud was modified"
+    assert np.array_equal(np.asarray(out.points), p) and np.array_equal(np.asarray(out.colors), np.asarray(pcd.colors))
+    assert (np.einsum("ij,ij->i", np.asarray(out.normals), truth) > 0.99).mean() > 0.999
+
+    t = o3d.t.geometry.PointCloud(o3d.core.Tensor(p))
+    tout = ocmg_o3d.initial_normals(t)
+    assert isinstance(tout, o3d.t.geometry.PointCloud)
+    assert np.array_equal(tout.point.positions.numpy(), p)
+    assert tout.point.normals.numpy().dtype == np.float64
+    assert np.allclose(tout.point.normals.numpy(), np.asarray(out.normals))
+
+    with pytest.raises(TypeError, match="PointCloud"):
+        ocmg_o3d.initial_normals("cloud.ply")

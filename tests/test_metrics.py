@@ -1,0 +1,89 @@
+import numpy as np
+import pytest
+
+from ocmg_o3d import metrics
+from ocmg_o3d.protocol import Sample
+
+
+def rotate_about_x(v, deg):
+    t = np.radians(deg)
+    r = np.array([[1, 0, 0], [0, np.cos(t), -np.sin(t)], [0, np.sin(t), np.cos(t)]])
+    return v @ r.T
+
+
+def test_angle_errors_known_angle():
+    g = np.tile([0.0, 0.0, 1.0], (10, 1))
+    for deg in (0.0, 10.0, 45.0, 120.0):
+        n = rotate_about_x(g, deg)
+        o = metrics.angle_errors(n, g, oriented=True)
+        u = metrics.angle_errors(n, g, oriented=False)
+        assert np.allclose(o, deg, atol=1e-6), f"oriented angle off by {np.abs(o - deg).max()}"
+        assert np.allclose(u, min(deg, 180 - deg), atol=1e-6), f"unoriented off by {np.abs(u - min(deg, 180 - deg)).max()}"
+
+
+def test_rmse_mixed_angles():
+    g = np.tile([1.0, 0.0, 0.0], (4, 1))
+    n = np.array([[1, 0, 0], [1, 1, 0], [0, 1, 0], [1, 1, 0]], float)  # 0, 45, 90, 45 degrees
+    expect = np.sqrt((0 + 45 ** 2 + 90 ** 2 + 45 ** 2) / 4)
+    got = metrics.rmse(metrics.angle_errors(n, g, oriented=True))
+    assert abs(got - expect) < 1e-9, f"rmse {got} vs {expect}"
+
+
+def _sample(points, normals):
+    return Sample("s", "clean", points, normals, points, normals, np.arange(len(points)))
+
+
+def test_globally_flipped_shape_scores_zero_and_is_reported():
+    rng = np.random.default_rng(0)
+    p = rng.normal(size=(500, 3))
+    g = p / np.linalg.norm(p, axis=1, keepdims=True)
+    sc = metrics.score(-g, _sample(p, g))
+    assert sc.flipped
+    assert sc.rmse_o < 1e-6 and sc.rmse_u < 1e-6, f"flipped shape scored {sc}"
+
+
+def test_partly_flipped_shape_oriented_error():
+    rng = np.random.default_rng(1)
+    p = rng.normal(size=(1000, 3))
+    g = p / np.linalg.norm(p, axis=1, keepdims=True)
+    n = g.copy()
+    n[:100] *= -1  # 10 % reversed
+    sc = metrics.score(n, _sample(p, g))
+    expect = np.sqrt(0.1 * 180.0 ** 2)
+    assert not sc.flipped
+    assert sc.rmse_u < 1e-6
+    assert abs(sc.rmse_o - expect) < 1e-6, f"oriented rmse {sc.rmse_o:.3f}, expected {expect:.3f}"
+
+
+def test_cnd_uses_nearest_clean_normal():
+    clean = np.array([[0.0, 0, 0], [10.0, 0, 0]])
+    clean_n = np.array([[0.0, 0, 1], [0.0, 1, 0]])
+    noisy = np.array([[9.0, 0, 0], [1.0, 0, 0]])  # swapped positions
+    annotated = clean_n  # point i keeps clean point i's normal
+    pred = np.array([[0.0, 1, 0], [0.0, 0, 1]])
+    s = Sample("s", "high", noisy, annotated, clean, clean_n, np.arange(2))
+    sc = metrics.score(pred, s)
+    assert sc.cnd_o < 1e-9, f"CND should be 0, got {sc.cnd_o}"
+    assert abs(sc.rmse_u - 90.0) < 1e-9, f"RMSE should be 90, got {sc.rmse_u}"
+
+
+def test_pgp_and_auc():
+    a = np.array([1.0, 4.0, 9.0, 20.0, 90.0])
+    assert np.allclose(metrics.pgp(a, (5, 10, 30)), [0.4, 0.6, 0.8])
+    x, y = metrics.pgp_curve(a, max_angle=90)
+    assert y[0] == 0 and y[-1] == pytest.approx(0.8) and np.all(np.diff(y) >= 0)
+    assert metrics.pgp_auc(np.zeros(5)) == 1.0
+    # area under the step curve equals the closed form within the 1-degree grid
+    assert abs(np.trapezoid(y, x) / 90 - metrics.pgp_auc(a)) < 0.02
+
+
+def test_average_scores_counts_flips():
+    s1 = metrics.ShapeScore(1, 2, 3, 4, 0.9, 0.8, True)
+    s2 = metrics.ShapeScore(3, 4, 5, 6, 0.7, 0.6, False)
+    avg = metrics.average_scores([s1, s2])
+    assert avg["rmse_u"] == 2 and avg["cnd_o"] == 5 and avg["flipped"] == 1 and avg["n"] == 2
+
+
+def test_zero_normals_rejected():
+    with pytest.raises(ValueError, match="zero-length"):
+        metrics.angle_errors(np.zeros((2, 3)), np.ones((2, 3)), oriented=True)
