@@ -1,4 +1,4 @@
-"""Command line: ``ocmg-o3d {demo,init,bench}``.
+"""Command line: ``ocmg-o3d {demo,init,bench,train}``.
 
 Exit codes: 0 success, 1 failure while running, 2 bad arguments or input.
 Errors go to stderr as one line.
@@ -84,6 +84,36 @@ def _bench(a) -> int:
     return 0
 
 
+def _train(a) -> int:
+    from dataclasses import asdict
+
+    from . import protocol, training
+
+    variants = tuple(a.variants.split(","))
+    if a.data.startswith("pcpnet:"):
+        names_all = None
+        val_names = a.val_names.split(",") if a.val_names else []
+    else:
+        names_all = [s.name for s in protocol.list_shapes(a.data)]
+        if a.val_names:
+            val_names = a.val_names.split(",")
+        else:  # hold apart every 8th shape (by name) for validation
+            val_names = names_all[3::8]
+    train_names = [n for n in names_all if n not in set(val_names)] if names_all else None
+    common = dict(variants=variants, n_points=a.points, seed=a.seed, cache_dir=a.cache)
+    clouds = training.load_training_clouds(a.data, names=train_names, **common)
+    if a.data.startswith("pcpnet:") and val_names:
+        clouds = [c for c in clouds if c.name.split("/")[0] not in set(val_names)]
+    val = training.load_training_clouds(a.data, names=val_names, **common) if val_names else []
+    st = training.TrainSettings(config=a.config, steps=a.steps, batch_size=a.batch_size, lr=a.lr, seed=a.seed,
+                                checkpoint_minutes=a.checkpoint_minutes, val_every=a.val_every, device=a.device)
+    print(f"training {a.config} on {len(clouds)} clouds, validating on {len(val)} "
+          f"({', '.join(val_names) or 'none'}); settings {asdict(st)}", flush=True)
+    res = training.train(clouds, a.out, st, val_clouds=val, resume=a.resume, max_minutes=a.max_minutes)
+    print(res)
+    return 0
+
+
 def _parser() -> argparse.ArgumentParser:
     from .protocol import VARIANTS
 
@@ -113,6 +143,24 @@ def _parser() -> argparse.ArgumentParser:
     b.add_argument("--jobs", type=int, default=1)
     b.add_argument("--out", default="out/bench")
     b.set_defaults(func=_bench)
+    t = sub.add_parser("train", help="train OCMG-Net (resumable)")
+    t.add_argument("--data", default="train", help="train | analytic | FOLDER[:split] | pcpnet:FOLDER:LIST")
+    t.add_argument("--config", default="cpu", choices=["cpu", "paper"])
+    t.add_argument("--out", default="runs/cpu")
+    t.add_argument("--steps", type=int, default=20_000)
+    t.add_argument("--batch-size", type=int, default=64)
+    t.add_argument("--lr", type=float, default=5e-4)
+    t.add_argument("--seed", type=int, default=0)
+    t.add_argument("--variants", default=",".join(VARIANTS))
+    t.add_argument("--points", type=int, default=100_000)
+    t.add_argument("--val-names", default="", help="held-apart shapes (default: every 8th by name)")
+    t.add_argument("--val-every", type=int, default=1000)
+    t.add_argument("--checkpoint-minutes", type=float, default=5.0)
+    t.add_argument("--max-minutes", type=float, default=None)
+    t.add_argument("--resume", action="store_true")
+    t.add_argument("--device", default="cpu", choices=["cpu", "cuda"])
+    t.add_argument("--cache", default=None, help="folder caching initial normals of the training clouds")
+    t.set_defaults(func=_train)
     return p
 
 

@@ -7,13 +7,14 @@ Pipeline, all in float64 on a recentred, unit-diagonal copy of the points:
    (thickness of small neighbourhoods, :func:`noise_statistic`) is mapped to
    ``k`` by a rule fitted on the train split (:func:`choose_k`);
 3. PCA normals with Open3D's KD-tree (``estimate_normals``);
-4. connected components of the k-nearest-neighbour graph are found and each
-   one is oriented on its own with Open3D's
-   ``orient_normals_consistent_tangent_plane`` (Hoppe's MST), run on a copy
-   jittered by 1e-6 of the diagonal, which avoids qhull's degenerate and
-   very slow cases on planar parts (249 s -> 4 s on fandisk);
-5. each component is then flipped as a whole to point outward, judged by
-   the sign of its divergence-theorem volume ``sum_i (p_i - c) . n_i a_i``.
+4. signs: smoother *guide* normals (PCA at ``k_orient = 112``) are oriented
+   per connected component of the k-nearest-neighbour graph with Open3D's
+   ``orient_normals_consistent_tangent_plane`` (Hoppe's MST, graph k=10),
+   run on a copy jittered by 1e-6 of the diagonal, which avoids qhull's
+   degenerate and very slow cases on planar parts (249 s -> 4 s on fandisk);
+5. each component's guide is flipped as a whole to point outward, judged by
+   the sign of its divergence-theorem volume ``sum_i (p_i - c) . n_i a_i``;
+6. the output normals take the guide's signs (``sign(n . guide)``).
 """
 
 from __future__ import annotations
@@ -32,6 +33,11 @@ __all__ = ["InitInfo", "noise_statistic", "choose_k", "estimate_initial_normals"
 #: Points per component below which Open3D's MST is not used (own MST instead).
 _MIN_O3D_COMPONENT = 64
 _STAT_K = 24
+#: orientation runs on smoother "guide" normals (PCA k=112), MST graph k=10, as the
+#: authors' setting; on 54 clouds of 10 train shapes its mean oriented RMSE
+#: was 14.7 deg against 22.5 deg orienting the fine normals with MST k=20
+_K_ORIENT = 112
+_K_MST = 10
 _GRAPH_K = 8
 
 
@@ -166,7 +172,7 @@ def _pca_o3d(points: np.ndarray, k: int) -> np.ndarray:
 
 
 def estimate_initial_normals(points, *, k: int | None = None, k_mst: int | None = None,
-                             seed: int = 0, return_info: bool = False):
+                             k_orient: int | None = None, seed: int = 0, return_info: bool = False):
     """Oriented PCA + MST normals for an ``(N, 3)`` array.
 
     Parameters
@@ -178,8 +184,11 @@ def estimate_initial_normals(points, *, k: int | None = None, k_mst: int | None 
         PCA neighbourhood size. Default: chosen from the data
         (:func:`noise_statistic`, :func:`choose_k`).
     k_mst : int, optional
-        Neighbourhood size of the MST graph. Default: ``min(k, 30)``
-        with a floor of 10.
+        Neighbourhood size of the MST graph. Default 10.
+    k_orient : int, optional
+        PCA neighbourhood size of the smoother guide normals that the MST
+        orients; the output normals (PCA at ``k``) take their signs.
+        Default 112.
     seed : int, default 0
         Seeds the query sample of the noise statistic and the jitter of the
         MST copy.
@@ -201,7 +210,7 @@ def estimate_initial_normals(points, *, k: int | None = None, k_mst: int | None 
     """
     pts = as_points(points, min_points=3)
     check_spans_plane(pts)
-    for name, val in (("k", k), ("k_mst", k_mst)):
+    for name, val in (("k", k), ("k_mst", k_mst), ("k_orient", k_orient)):
         if val is not None and (int(val) != val or val < 3):
             raise ValueError(f"{name} must be an integer >= 3; got {val!r}")
     lo, hi = pts.min(axis=0), pts.max(axis=0)
@@ -218,8 +227,10 @@ def estimate_initial_normals(points, *, k: int | None = None, k_mst: int | None 
         stat = noise_statistic(uq, seed=seed)
         k = choose_k(stat, n)
     k = int(min(k, n))
-    k_mst = int(min(k_mst if k_mst is not None else max(10, min(k, 30)), n - 1))
     normals = _pca_o3d(uq, max(k, 3))
+    k_orient = int(min(k_orient if k_orient is not None else _K_ORIENT, n))
+    k_mst = int(min(k_mst if k_mst is not None else _K_MST, n - 1))
+    guide = normals.copy() if k_orient == k else _pca_o3d(uq, max(k_orient, 3))
 
     rows, cols, _ = _knn_graph(uq, _GRAPH_K)
     graph = coo_matrix((np.ones(len(rows)), (rows, cols)), shape=(n, n))
@@ -230,23 +241,23 @@ def estimate_initial_normals(points, *, k: int | None = None, k_mst: int | None 
     flipped = 0
     for c in range(n_comp):
         sel = np.flatnonzero(label == c)
-        p, nn = uq[sel], normals[sel]
-        if len(sel) >= _MIN_O3D_COMPONENT:
-            nn = _orient_o3d(p, nn, k_mst, seed + c)
-        else:
-            nn = _orient_small(p, nn)
-        vol = float(np.sum(np.einsum("ij,ij->i", p - p.mean(axis=0), nn) * area[sel]))
+        p, g = uq[sel], guide[sel]
+        g = _orient_o3d(p, g, k_mst, seed + c) if len(sel) >= _MIN_O3D_COMPONENT else _orient_small(p, g)
+        vol = float(np.sum(np.einsum("ij,ij->i", p - p.mean(axis=0), g) * area[sel]))
         if vol < 0:
-            nn = -nn
+            g = -g
             flipped += 1
-        normals[sel] = nn
+        guide[sel] = g
+    # the fine normals take the signs of the oriented (smoother) guide normals
+    normals *= np.where(np.einsum("ij,ij->i", normals, guide) < 0, -1.0, 1.0)[:, None]
     out = normals[inverse]
     if return_info:
         return out, InitInfo(k, k_mst, stat, n, int(n_comp), flipped)
     return out
 
 
-def initial_normals(pcd, *, k: int | None = None, k_mst: int | None = None, seed: int = 0):
+def initial_normals(pcd, *, k: int | None = None, k_mst: int | None = None, k_orient: int | None = None,
+                    seed: int = 0):
     """Oriented initial normals of a point cloud: data-driven PCA + MST.
 
     Parameters
@@ -256,7 +267,9 @@ def initial_normals(pcd, *, k: int | None = None, k_mst: int | None = None, seed
     k : int, optional
         PCA neighbourhood size; default chosen from the data.
     k_mst : int, optional
-        MST graph neighbourhood size; default ``clip(k, 10, 30)``.
+        MST graph neighbourhood size; default 10.
+    k_orient : int, optional
+        PCA neighbourhood size of the guide normals the MST orients; default 112.
     seed : int, default 0
 
     Returns
@@ -275,4 +288,4 @@ def initial_normals(pcd, *, k: int | None = None, k_mst: int | None = None, seed
     from ._o3d import cloud_points, with_normals
 
     pts = cloud_points(pcd, min_points=3)
-    return with_normals(pcd, estimate_initial_normals(pts, k=k, k_mst=k_mst, seed=seed))
+    return with_normals(pcd, estimate_initial_normals(pts, k=k, k_mst=k_mst, k_orient=k_orient, seed=seed))

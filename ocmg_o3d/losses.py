@@ -1,0 +1,88 @@
+"""The paper's five losses (section "Loss Function").
+
+With ``t`` the CND-modified target (normal of the nearest clean point, in the
+patch frame), ``n_u`` the unoriented prediction, ``R`` the QSTN rotation:
+
+- ``L1 = |t x n_u|`` (sine loss);
+- ``L2 = |(t R) x z|`` (the QSTN's z-axis should follow the normal);
+- ``L3 = mean_i (w_i - w*_i)^2`` with ``w*_i = exp(-(p_i . t)^2 / delta^2)``,
+  ``delta = max(0.05^2, 0.3 mean_i (p_i . t)^2)`` over the ``M`` kept points;
+- ``L4 = BCE(phi+, [sgn_MST n_u . t > 0]) + BCE(phi-, [-sgn_MST n_u . t > 0])``;
+- ``L5 = exp(-(sigmoid(phi+) - sigmoid(phi-))^2)`` (contrastive).
+
+Total ``0.1 L1 + 0.5 L2 + 1 L3 + 0.1 L4 + 0.1 L5`` (batch means).
+"""
+
+from __future__ import annotations
+
+import torch
+import torch.nn.functional as F
+
+__all__ = ["WEIGHTS", "sine_loss", "qstn_z_loss", "weight_targets", "weight_loss", "sign_loss",
+           "contrastive_loss", "total_loss"]
+
+#: Paper weights of L1..L5.
+WEIGHTS = (0.1, 0.5, 1.0, 0.1, 0.1)
+
+
+def sine_loss(n: torch.Tensor, t: torch.Tensor) -> torch.Tensor:
+    """L1: mean ``|t x n|`` over the batch (``(B, 3)`` each)."""
+    return torch.linalg.cross(t, n, dim=1).norm(dim=1).mean()
+
+
+def qstn_z_loss(rotation: torch.Tensor, t: torch.Tensor) -> torch.Tensor:
+    """L2: mean ``|(t R) x z|``: the xy-length of the target in the QSTN frame."""
+    tr = torch.bmm(t.unsqueeze(1), rotation).squeeze(1)
+    return tr[:, :2].norm(dim=1).mean()
+
+
+def weight_targets(points: torch.Tensor, t: torch.Tensor) -> torch.Tensor:
+    """``w*`` of L3 for kept points ``(B, M, 3)`` and targets ``(B, 3)`` -> ``(B, M)``."""
+    d2 = torch.einsum("bmi,bi->bm", points, t) ** 2
+    delta = torch.clamp(0.3 * d2.mean(dim=1, keepdim=True), min=0.05 ** 2)
+    return torch.exp(-d2 / delta ** 2)
+
+
+def weight_loss(weights: torch.Tensor, points: torch.Tensor, t: torch.Tensor) -> torch.Tensor:
+    """L3: MSE between predicted weights ``(B, M)`` and :func:`weight_targets`."""
+    return F.mse_loss(weights, weight_targets(points, t))
+
+
+def sign_labels(n_u: torch.Tensor, sgn_mst: torch.Tensor, t: torch.Tensor) -> torch.Tensor:
+    """1 where the MST-signed prediction agrees with the target's side, else 0."""
+    return ((sgn_mst * (n_u * t).sum(dim=1)) > 0).float()
+
+
+def sign_loss(logit_pos, logit_neg, labels) -> torch.Tensor:
+    """L4: ``BCE(phi+, label) + BCE(phi-, 1 - label)`` (with logits)."""
+    return (F.binary_cross_entropy_with_logits(logit_pos, labels)
+            + F.binary_cross_entropy_with_logits(logit_neg, 1.0 - labels))
+
+
+def contrastive_loss(logit_pos, logit_neg) -> torch.Tensor:
+    """L5: mean ``exp(-(sigmoid(phi+) - sigmoid(phi-))^2)``."""
+    return torch.exp(-(torch.sigmoid(logit_pos) - torch.sigmoid(logit_neg)) ** 2).mean()
+
+
+def total_loss(out: dict, target: torch.Tensor, kept_points: torch.Tensor,
+               weights=WEIGHTS) -> tuple[torch.Tensor, dict]:
+    """Weighted sum of L1..L5 and the terms (floats) for logging.
+
+    Parameters
+    ----------
+    out : dict
+        Output of :class:`ocmg_o3d.network.OCMGNet`.
+    target : Tensor (B, 3)
+        Target normals in the patch frame.
+    kept_points : Tensor (B, M, 3)
+        The first ``M`` patch points (those the weights are predicted for).
+    """
+    l1 = sine_loss(out["normal_u"], target)
+    l2 = qstn_z_loss(out["rotation"], target)
+    l3 = weight_loss(out["weights"], kept_points, target)
+    labels = sign_labels(out["normal_u"].detach(), out["sgn_mst"], target)
+    l4 = sign_loss(out["logit_pos"], out["logit_neg"], labels)
+    l5 = contrastive_loss(out["logit_pos"], out["logit_neg"])
+    terms = (l1, l2, l3, l4, l5)
+    total = sum(w * t for w, t in zip(weights, terms))
+    return total, {f"L{i + 1}": float(t.detach()) for i, t in enumerate(terms)}

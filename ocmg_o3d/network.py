@@ -1,0 +1,155 @@
+"""OCMG-Net assembled from its parts, and its frozen configurations.
+
+Inputs of :meth:`OCMGNet.forward` are already in the PCA frame of the patch
+(see :mod:`ocmg_o3d.patches`): the patch ``P`` (query first, points sorted
+by distance, radius 1), the global subsample ``D`` and the initial normal.
+The network rotates them by its QSTN, predicts the unoriented normal
+``n_u`` and the two sign logits, and rotates ``n_u`` back:
+``n = Psi_n(P R) R^-1 * Psi_s(D R, P R, sgn_MST) * sgn_MST``.
+"""
+
+from __future__ import annotations
+
+from dataclasses import asdict, dataclass, fields
+
+import torch
+from torch import nn
+
+from ._nn import mlp1d, mlp_fc
+from .heads import PositionFeatureFusion, SignRefinement, WeightedNormalPrediction
+from .hierarchy import HierarchicalFusion
+from .local_features import LocalFeatureExtraction, MultiScaleLocalFeatures
+from .qstn import QSTN
+
+__all__ = ["OCMGConfig", "PAPER", "CPU", "OCMGNet", "config_from_dict", "count_parameters"]
+
+
+@dataclass(frozen=True)
+class OCMGConfig:
+    """Every size of the network; stored with each checkpoint and weights file.
+
+    The defaults are the paper configuration (DESIGN.md section 2).
+    """
+
+    name: str = "paper"
+    n_patch: int = 700
+    n_sample: int = 1200
+    qstn_widths: tuple = (64, 128, 1024)
+    qstn_fc: tuple = (512, 256)
+    lfe_scales: tuple = (16, 32)
+    lfe_width: int = 24
+    lfe_growth: int = 12
+    lfe_blocks: int = 4
+    channels: tuple = (128, 256)
+    hier_ratios: tuple = (2 / 3, 2 / 3, 2 / 3, 1.0)
+    hier_k: tuple = (32, 32, 16, 16)
+    global_channels: int = 128
+    sample_k: int = 8
+    sample_channels: int = 128
+    sample_ratios: tuple = (0.5, 0.5, 1.0)
+    sample_hier_k: tuple = (16, 16, 16)
+    code_points: int = 103
+    pff_k: int = 16
+    pff_pos_channels: int = 64
+    pff_width: int = 128
+    pff_blocks: int = 3
+    head_hidden: tuple = (512, 128)
+
+    def to_dict(self) -> dict:
+        return {k: list(v) if isinstance(v, tuple) else v for k, v in asdict(self).items()}
+
+
+def config_from_dict(d: dict) -> OCMGConfig:
+    """Rebuild a config; unknown or missing keys raise ``ValueError`` (strict)."""
+    names = {f.name for f in fields(OCMGConfig)}
+    unknown, missing = set(d) - names, names - set(d)
+    if unknown or missing:
+        raise ValueError(f"config mismatch: unknown keys {sorted(unknown)}, missing keys {sorted(missing)}")
+    return OCMGConfig(**{k: tuple(v) if isinstance(v, list) else v for k, v in d.items()})
+
+
+#: The paper's configuration (N_P = 700, N_D = 1200).
+PAPER = OCMGConfig()
+
+#: The CPU configuration: same modules, sized for a 2-core CPU.
+CPU = OCMGConfig(
+    name="cpu", n_patch=128, n_sample=256, qstn_widths=(32, 64, 256), qstn_fc=(128, 64),
+    lfe_scales=(8, 16), lfe_width=16, lfe_growth=8, lfe_blocks=3, channels=(64, 128),
+    hier_ratios=(0.5, 0.5, 1.0), hier_k=(16, 16, 8), global_channels=64, sample_k=8,
+    sample_channels=64, sample_ratios=(0.5, 0.5, 1.0), sample_hier_k=(8, 8, 8), code_points=16,
+    pff_k=8, pff_pos_channels=32, pff_width=64, pff_blocks=2, head_hidden=(128, 64),
+)
+
+
+def count_parameters(model: nn.Module) -> int:
+    """Number of trainable parameters."""
+    return sum(p.numel() for p in model.parameters() if p.requires_grad)
+
+
+class OCMGNet(nn.Module):
+    """OCMG-Net built from an :class:`OCMGConfig`."""
+
+    def __init__(self, config: OCMGConfig = PAPER):
+        super().__init__()
+        c = config
+        self.config = c
+        C = c.channels[-1]
+        self.qstn = QSTN(c.qstn_widths, c.qstn_fc)
+        self.local = MultiScaleLocalFeatures(c.lfe_scales, width=c.lfe_width, growth=c.lfe_growth,
+                                             n_blocks=c.lfe_blocks, out_channels=c.channels)
+        self.hier = HierarchicalFusion(C, c.global_channels, c.hier_ratios, c.hier_k)
+        n_g = len(c.hier_ratios)
+        self.phi13 = mlp_fc((C + n_g * c.global_channels, c.global_channels), last_act=True)
+        self.sample_local = LocalFeatureExtraction(3, width=c.lfe_width, growth=c.lfe_growth,
+                                                   n_blocks=c.lfe_blocks, k=c.sample_k)
+        self.sample_proj = mlp1d((self.sample_local.out_channels, c.sample_channels))
+        self.sample_hier = HierarchicalFusion(c.sample_channels, c.global_channels, c.sample_ratios,
+                                              c.sample_hier_k, output_global=True)
+        self.phi12 = mlp_fc(((len(c.sample_ratios) + 1) * c.global_channels, c.global_channels), last_act=True)
+        self.pff = PositionFeatureFusion(C, k=c.pff_k, pos_channels=c.pff_pos_channels, width=c.pff_width,
+                                         n_blocks=c.pff_blocks)
+        self.wnp = WeightedNormalPrediction(c.pff_width)
+        self.sign = SignRefinement(c.pff_width, c.global_channels, c.global_channels, c.head_hidden)
+
+    def n_kept(self) -> int:
+        """Points of the patch left after the hierarchy (where weights are predicted)."""
+        return self.hier.sizes(self.config.n_patch)[-1]
+
+    def forward(self, patch: torch.Tensor, sample: torch.Tensor, n_init: torch.Tensor) -> dict:
+        """
+        Parameters
+        ----------
+        patch : Tensor, shape (B, N_P, 3)
+            Patch in the PCA frame, query first, sorted by distance, radius 1.
+        sample : Tensor, shape (B, N_D, 3)
+            Global subsample in the same frame and scale.
+        n_init : Tensor, shape (B, 3)
+            Initial oriented normal in the same frame.
+
+        Returns
+        -------
+        dict of Tensor
+            ``normal_u (B,3)`` unoriented normal (patch frame), ``sgn_mst (B,)``
+            its sign agreeing with ``n_init``, ``logit_pos`` / ``logit_neg (B,)``,
+            ``sign (B,)`` final sign relative to ``sgn_mst``, ``normal (B,3)``
+            the oriented normal, ``weights (B, M)``, ``rotation (B,3,3)`` (QSTN).
+        """
+        p = patch.transpose(1, 2)
+        d = sample.transpose(1, 2)
+        R = self.qstn(p)
+        Rt = R.transpose(1, 2)
+        pr, dr = torch.bmm(Rt, p), torch.bmm(Rt, d)
+        f = self.local(pr)
+        p_last, f_last, g_p = self.hier(pr, f)
+        F_P = self.phi13(torch.cat([f_last[:, :, : self.config.code_points].amax(dim=2), *g_p], dim=1))
+        fd = self.sample_proj(self.sample_local(dr, dr))
+        _, _, g_d = self.sample_hier(dr, fd)
+        F_D = self.phi12(torch.cat(g_d, dim=1))
+        weights, F_n = self.wnp(self.pff(p_last, f_last))
+        n_rot = self.wnp.normal(F_n)
+        n_u = torch.bmm(R, n_rot.unsqueeze(-1)).squeeze(-1)
+        sgn = torch.where((n_u * n_init).sum(dim=1) >= 0, 1.0, -1.0).detach()
+        lp, ln = self.sign(F_n, sgn, F_P, F_D)
+        s = torch.where(lp >= ln, 1.0, -1.0)
+        return {"normal_u": n_u, "sgn_mst": sgn, "logit_pos": lp, "logit_neg": ln, "sign": s,
+                "normal": n_u * (sgn * s).unsqueeze(1), "weights": weights, "rotation": R}

@@ -1,0 +1,166 @@
+"""Patch sampling: the network's inputs for a batch of query points.
+
+For each query ``q`` of a :class:`PreparedCloud`:
+
+- ``P``: its ``N_P`` nearest points (one KD-tree query for the whole
+  batch), centred at ``q``, sorted by distance, scaled to radius 1;
+- ``D``: ``N_D`` points of the whole cloud (the query first) drawn without
+  replacement with probability falling with distance, ``w = 1 / (d + 0.05 L)``
+  (``L``: the cloud's diameter about its centroid), from a pool of random points shared by the
+  batch (so the draw is ``O(B * pool)``, not ``O(N)`` per query); centred at
+  ``q`` and scaled by ``1 / L``;
+- the PCA frame of ``P`` (z = least-variance axis, turned so the initial
+  normal has ``z >= 0``; x = main axis with positive third moment; y = z x x),
+  which ``P``, ``D``, the initial normal and the target are rotated into;
+- for training: the CND-modified target (normal of the nearest clean point)
+  and the authors' reflection augmentation (z -> -z of patch, sample and
+  target, not of the initial normal, for ~3 % of the samples).
+
+Clouds smaller than ``N_P`` or ``N_D`` are handled by repeating points.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+from scipy.spatial import cKDTree
+
+from ._validation import as_normals, as_points
+
+__all__ = ["PreparedCloud", "prepare_cloud", "pca_frames", "build_batch", "REFLECT_PROB"]
+
+#: Fraction of training samples reflected to simulate MST sign errors.
+REFLECT_PROB = 0.03
+
+
+@dataclass
+class PreparedCloud:
+    """A cloud ready for patch extraction (arrays float64).
+
+    Attributes
+    ----------
+    points : ndarray (N, 3)
+    init : ndarray (N, 3)
+        Initial oriented unit normals.
+    target : ndarray (N, 3) or None
+        Training target per point (normal of the nearest clean point).
+    tree : scipy.spatial.cKDTree
+    diag : float
+        Twice the largest distance from the centroid (a rotation-invariant
+        diameter; the scale of ``D``).
+    """
+
+    points: np.ndarray = field(repr=False)
+    init: np.ndarray = field(repr=False)
+    target: np.ndarray | None = field(default=None, repr=False)
+    tree: cKDTree | None = field(default=None, repr=False)
+    diag: float = 1.0
+    name: str = ""
+
+
+def prepare_cloud(points, init, *, target=None, clean_points=None, clean_normals=None, name: str = "") -> PreparedCloud:
+    """Validate, recentre and index a cloud.
+
+    ``target`` may be given directly, or computed as the CND-modified target
+    from ``clean_points`` / ``clean_normals`` (the normal of each point's
+    nearest clean point).
+    """
+    pts = as_points(points, min_points=1)
+    n = as_normals(init, len(pts), name="init normals")
+    # rotation-invariant centre and scale, so rotating the input rotates the output exactly
+    centred = pts - pts.mean(axis=0)
+    diag = 2.0 * float(np.sqrt((centred * centred).sum(axis=1).max())) or 1.0
+    if target is None and clean_points is not None:
+        _, j = cKDTree(np.asarray(clean_points, dtype=np.float64)).query(pts)
+        target = np.asarray(clean_normals, dtype=np.float64)[j]
+    if target is not None:
+        target = as_normals(target, len(pts), name="target normals")
+    return PreparedCloud(centred, n, target, cKDTree(centred), diag, name)
+
+
+def pca_frames(patch: np.ndarray, init: np.ndarray) -> np.ndarray:
+    """Right-handed PCA frames ``(B, 3, 3)`` (columns x, y, z) of centred patches ``(B, K, 3)``.
+
+    The frame is a function of the geometry only (rotating the input rotates
+    the frame): z is the least-variance axis signed so ``init . z >= 0``;
+    x the main axis signed so the third moment along it is >= 0.
+    """
+    c = patch - patch.mean(axis=1, keepdims=True)
+    cov = np.einsum("bki,bkj->bij", c, c) / patch.shape[1]
+    _, vec = np.linalg.eigh(cov)
+    z = vec[:, :, 0]
+    x = vec[:, :, 2]
+    z = z * np.where(np.einsum("bi,bi->b", z, init) < 0, -1.0, 1.0)[:, None]
+    skew = np.einsum("bk->b", np.einsum("bki,bi->bk", c, x) ** 3)
+    x = x * np.where(skew < 0, -1.0, 1.0)[:, None]
+    y = np.cross(z, x)
+    return np.stack([x, y, z], axis=2)
+
+
+def _draw_sample(cloud: PreparedCloud, q: np.ndarray, n_sample: int, rng: np.random.Generator) -> np.ndarray:
+    n = len(cloud.points)
+    pool = rng.choice(n, size=min(n, 4 * n_sample), replace=False)
+    d = np.linalg.norm(cloud.points[pool][None, :, :] - cloud.points[q][:, None, :], axis=2)
+    logw = -np.log(d + 0.05 * cloud.diag)
+    m = n_sample - 1
+    if m <= len(pool):
+        keys = logw + rng.gumbel(size=logw.shape)
+        pick = np.argpartition(-keys, m - 1, axis=1)[:, :m] if m > 0 else np.zeros((len(q), 0), int)
+    else:  # fewer points than N_D: draw with replacement
+        p = np.exp(logw - logw.max(axis=1, keepdims=True))
+        p /= p.sum(axis=1, keepdims=True)
+        pick = np.stack([rng.choice(len(pool), size=m, p=row) for row in p])
+    return np.concatenate([q[:, None], pool[pick]], axis=1)
+
+
+def build_batch(cloud: PreparedCloud, query: np.ndarray, n_patch: int, n_sample: int, *,
+                rng: np.random.Generator, augment: bool = False, with_target: bool = False) -> dict:
+    """Network inputs for the queries ``query`` (int array ``(B,)``).
+
+    Returns
+    -------
+    dict of ndarray
+        ``patch (B, N_P, 3) float32``, ``sample (B, N_D, 3) float32``,
+        ``init (B, 3) float32`` (all in the PCA frame), ``frame (B, 3, 3)
+        float64`` (columns: frame axes in cloud coordinates; a frame vector
+        ``v`` maps back as ``frame @ v``), ``radius (B,)``, and with
+        ``with_target``: ``target (B, 3) float32`` and ``reflected (B,) bool``.
+    """
+    q = np.asarray(query, dtype=np.int64)
+    n = len(cloud.points)
+    k = min(n_patch, n)
+    dist, nb = cloud.tree.query(cloud.points[q], k=k, workers=-1)
+    nb = np.asarray(nb).reshape(len(q), k)
+    dist = np.asarray(dist).reshape(len(q), k)
+    if k < n_patch:  # small cloud: repeat the neighbour list
+        reps = np.arange(n_patch) % k
+        nb, dist = nb[:, reps], dist[:, reps]
+    patch = cloud.points[nb] - cloud.points[q][:, None, :]
+    radius = np.maximum(dist[:, -1], 1e-12 * cloud.diag)
+    patch /= radius[:, None, None]
+    frame = pca_frames(patch, cloud.init[q])
+    sample_idx = _draw_sample(cloud, q, n_sample, rng)
+    sample = (cloud.points[sample_idx] - cloud.points[q][:, None, :]) / cloud.diag
+    out = {
+        "patch": np.einsum("bki,bij->bkj", patch, frame),
+        "sample": np.einsum("bki,bij->bkj", sample, frame),
+        "init": np.einsum("bi,bij->bj", cloud.init[q], frame),
+        "frame": frame,
+        "radius": radius,
+    }
+    if with_target:
+        if cloud.target is None:
+            raise ValueError(f"cloud {cloud.name!r} has no target normals")
+        t = np.einsum("bi,bij->bj", cloud.target[q], frame)
+        refl = (rng.uniform(size=len(q)) < REFLECT_PROB) if augment else np.zeros(len(q), bool)
+        sgn = np.where(refl, -1.0, 1.0)
+        out["patch"][:, :, 2] *= sgn[:, None]
+        out["sample"][:, :, 2] *= sgn[:, None]
+        t[:, 2] *= sgn
+        out["target"] = t
+        out["reflected"] = refl
+    for key in ("patch", "sample", "init", "target"):
+        if key in out:
+            out[key] = out[key].astype(np.float32)
+    return out

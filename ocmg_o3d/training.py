@@ -1,0 +1,266 @@
+"""Resumable training of OCMG-Net.
+
+Every batch is a pure function of ``(seed, step)``: the clouds, query points,
+global draws and augmentations of step ``s`` come from
+``numpy.random.default_rng([seed, s])``. Together with the model, optimiser
+and scheduler state in the checkpoint, this makes a resumed run continue
+exactly as an uninterrupted run of the same seed would.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import math
+import time
+from dataclasses import asdict, dataclass
+from pathlib import Path
+from typing import Sequence
+
+import numpy as np
+
+__all__ = ["TrainSettings", "load_training_clouds", "train"]
+
+
+@dataclass(frozen=True)
+class TrainSettings:
+    """Everything a training run depends on (stored in its checkpoints).
+
+    Attributes
+    ----------
+    config : str
+        ``"cpu"`` or ``"paper"`` (see :mod:`ocmg_o3d.network`).
+    steps : int
+        Total optimiser steps (the cosine schedule spans them).
+    batch_size : int
+        Patches per step (paper: 64).
+    clouds_per_batch : int
+        Distinct clouds a batch draws its queries from.
+    lr, weight_decay : float
+        AdamW settings (paper: lr 5e-4, cosine decay).
+    seed : int
+    checkpoint_minutes : float
+        Wall-clock interval between checkpoints.
+    val_every : int
+        Steps between validations (0: only at the end).
+    val_queries : int
+        Query points per validation cloud.
+    device : str
+        ``"cpu"`` or ``"cuda"``.
+    """
+
+    config: str = "cpu"
+    steps: int = 20_000
+    batch_size: int = 64
+    clouds_per_batch: int = 4
+    lr: float = 5e-4
+    weight_decay: float = 1e-4
+    seed: int = 0
+    checkpoint_minutes: float = 5.0
+    val_every: int = 1000
+    val_queries: int = 500
+    device: str = "cpu"
+
+
+def _cache_key(*parts) -> str:
+    return hashlib.sha1(json.dumps(parts, sort_keys=True, default=str).encode()).hexdigest()[:16]
+
+
+def load_training_clouds(source: str, *, variants: Sequence[str], n_points: int, seed: int,
+                         names: Sequence[str] | None = None, cache_dir=None, progress: bool = True):
+    """Protocol clouds with initial normals and CND-modified targets, as :class:`PreparedCloud`.
+
+    Parameters
+    ----------
+    source : str
+        A shape-set spec for :func:`ocmg_o3d.protocol.list_shapes` (``train``,
+        ``analytic``, a mesh folder) or ``pcpnet:FOLDER:LIST`` for a PCPNet
+        folder and one of its list files.
+    variants : sequence of str
+        Protocol variants to generate (mesh sources).
+    n_points, seed : int
+    names : sequence of str, optional
+        Only these shapes.
+    cache_dir : path, optional
+        Initial normals are cached there (they take seconds per cloud).
+    """
+    from tqdm import tqdm
+
+    from . import pcpnet, protocol
+    from .initializer import estimate_initial_normals
+    from .patches import prepare_cloud
+
+    if source.startswith("pcpnet:"):
+        _, folder, lst = source.split(":", 2)
+        samples = list(pcpnet.samples_from_folder(folder, pcpnet.read_list(Path(folder) / lst)))
+        if names:
+            samples = [s for s in samples if s.shape in set(names)]
+        it = iter(samples)
+        total = len(samples)
+    else:
+        shapes = protocol.list_shapes(source, names=names)
+        it = (s for shp in shapes for s in protocol.make_variants(shp, variants, n_points=n_points, seed=seed))
+        total = len(shapes) * len(variants)
+    clouds = []
+    for s in tqdm(it, total=total, desc="initial normals", disable=not progress):
+        init = None
+        path = None
+        if cache_dir is not None:
+            key = _cache_key(s.shape, s.variant, n_points, seed, float(s.points[:8].sum()))
+            path = Path(cache_dir) / f"{s.shape}_{s.variant}_{key}.npy"
+            if path.is_file():
+                init = np.load(path)
+        if init is None:
+            init = estimate_initial_normals(s.points, seed=seed)
+            if path is not None:
+                path.parent.mkdir(parents=True, exist_ok=True)
+                np.save(path, init)
+        c = prepare_cloud(s.points, init, clean_points=s.clean_points, clean_normals=s.clean_normals,
+                          name=f"{s.shape}/{s.variant}")
+        clouds.append(c)
+    return clouds
+
+
+def _batch(clouds, settings: TrainSettings, cfg, step: int, *, augment: bool = True):
+    from .patches import build_batch
+
+    rng = np.random.default_rng([settings.seed, step])
+    per = settings.batch_size // settings.clouds_per_batch
+    sizes = [per] * settings.clouds_per_batch
+    sizes[-1] += settings.batch_size - per * settings.clouds_per_batch
+    parts = []
+    for size in sizes:
+        c = clouds[int(rng.integers(len(clouds)))]
+        q = rng.integers(len(c.points), size=size)
+        parts.append(build_batch(c, q, cfg.n_patch, cfg.n_sample, rng=rng, augment=augment, with_target=True))
+    return {k: np.concatenate([p[k] for p in parts]) for k in parts[0]}
+
+
+def _lr_lambda(total: int):
+    return lambda s: 0.5 * (1.0 + math.cos(math.pi * min(s, total) / max(total, 1)))
+
+
+def _validate(net, clouds, settings: TrainSettings, device) -> dict:
+    """Unoriented / oriented RMSE of the network and of the initial normals on fixed queries."""
+    import torch
+
+    from .metrics import angle_errors, rmse
+    from .patches import build_batch
+
+    net.eval()
+    ang = {"net_u": [], "net_o": [], "init_u": [], "init_o": []}
+    with torch.inference_mode():
+        for i, c in enumerate(clouds):
+            rng = np.random.default_rng([settings.seed, 10 ** 9 + i])
+            q = rng.choice(len(c.points), size=min(settings.val_queries, len(c.points)), replace=False)
+            b = build_batch(c, q, net.config.n_patch, net.config.n_sample, rng=rng, with_target=True)
+            out = net(*(torch.from_numpy(b[k]).to(device) for k in ("patch", "sample", "init")))
+            n = out["normal"].double().cpu().numpy()
+            t = b["target"].astype(np.float64)
+            ini = b["init"].astype(np.float64)
+            ang["net_u"].append(angle_errors(n, t, oriented=False))
+            ang["net_o"].append(angle_errors(n, t, oriented=True))
+            ang["init_u"].append(angle_errors(ini, t, oriented=False))
+            ang["init_o"].append(angle_errors(ini, t, oriented=True))
+    net.train()
+    return {f"val_rmse_{k}": rmse(np.concatenate(v)) for k, v in ang.items()}
+
+
+def train(clouds, out_dir, settings: TrainSettings, *, val_clouds=(), resume: bool = False,
+          max_minutes: float | None = None, progress: bool = True, max_steps: int | None = None) -> dict:
+    """Train (or resume training) and export ``out_dir/model.safetensors``.
+
+    Parameters
+    ----------
+    clouds : list of PreparedCloud
+        Training clouds (with targets).
+    out_dir : path
+        Receives ``checkpoint.pt``, ``log.jsonl`` and the exported weights.
+    settings : TrainSettings
+    val_clouds : list of PreparedCloud
+        Held-apart clouds for validation.
+    resume : bool
+        Continue from ``out_dir/checkpoint.pt``; its settings must equal ``settings``.
+    max_minutes : float, optional
+        Stop (with a checkpoint) after this much wall time.
+    max_steps : int, optional
+        Stop (with a checkpoint) at this step even if ``settings.steps`` is larger
+        (the schedule still spans ``settings.steps``).
+
+    Returns
+    -------
+    dict
+        ``step``, ``finished`` (bool), the last validation and ``weights`` path when finished.
+    """
+    import torch
+    from tqdm import tqdm
+
+    from .checkpoint import load_checkpoint, save_checkpoint, save_weights
+    from .losses import total_loss
+    from .network import CPU, PAPER, OCMGNet
+
+    cfg = {"cpu": CPU, "paper": PAPER}[settings.config]
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    device = torch.device(settings.device)
+    torch.manual_seed(settings.seed)
+    net = OCMGNet(cfg).to(device)
+    opt = torch.optim.AdamW(net.parameters(), lr=settings.lr, weight_decay=settings.weight_decay)
+    sched = torch.optim.lr_scheduler.LambdaLR(opt, _lr_lambda(settings.steps))
+    step, val = 0, {}
+    ck_path = out / "checkpoint.pt"
+    if resume and ck_path.is_file():
+        ck = load_checkpoint(ck_path, config=cfg)
+        if ck["settings"] != asdict(settings):
+            raise ValueError(f"{ck_path} was written with other settings: {ck['settings']} vs {asdict(settings)}")
+        net.load_state_dict(ck["model"])
+        opt.load_state_dict(ck["optimizer"])
+        sched.load_state_dict(ck["scheduler"])
+        step, val = ck["step"], ck.get("val", {})
+
+    def checkpoint():
+        save_checkpoint(ck_path, model=net.state_dict(), optimizer=opt.state_dict(), scheduler=sched.state_dict(),
+                        step=step, config=cfg.to_dict(), settings=asdict(settings), val=val)
+
+    stop_at = min(settings.steps, max_steps) if max_steps else settings.steps
+    t_start = last_ck = time.monotonic()
+    log = open(out / "log.jsonl", "a")
+    net.train()
+    bar = tqdm(total=settings.steps, initial=step, desc=f"train {cfg.name}", disable=not progress)
+    while step < stop_at:
+        b = _batch(clouds, settings, cfg, step)
+        x = {k: torch.from_numpy(b[k]).to(device) for k in ("patch", "sample", "init", "target")}
+        res = net(x["patch"], x["sample"], x["init"])
+        loss, terms = total_loss(res, x["target"], x["patch"][:, : net.n_kept()])
+        opt.zero_grad(set_to_none=True)
+        loss.backward()
+        opt.step()
+        sched.step()
+        step += 1
+        bar.update()
+        bar.set_postfix({k: f"{v:.3f}" for k, v in terms.items()})
+        record = {"step": step, "loss": float(loss.detach()), **terms, "lr": sched.get_last_lr()[0]}
+        if val_clouds and settings.val_every and step % settings.val_every == 0:
+            val = _validate(net, val_clouds, settings, device)
+            record.update(val)
+            bar.write(f"step {step}: " + ", ".join(f"{k} {v:.2f}" for k, v in val.items()))
+        if step % 50 == 0 or "val_rmse_net_u" in record:
+            log.write(json.dumps(record) + "\n")
+            log.flush()
+        now = time.monotonic()
+        if now - last_ck >= 60 * settings.checkpoint_minutes:
+            checkpoint()
+            last_ck = now
+        if max_minutes is not None and now - t_start >= 60 * max_minutes:
+            break
+    bar.close()
+    finished = step >= settings.steps
+    if finished and val_clouds:
+        val = _validate(net, val_clouds, settings, device)
+    checkpoint()
+    log.close()
+    result = {"step": step, "finished": finished, **val}
+    if finished:
+        result["weights"] = str(out / "model.safetensors")
+        save_weights(net.cpu(), out / "model.safetensors", extra={"settings": asdict(settings), **val})
+    return result

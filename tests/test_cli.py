@@ -1,0 +1,56 @@
+import json
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+
+
+def run(*args, cwd=None):
+    return subprocess.run([sys.executable, "-m", "ocmg_o3d", *args], capture_output=True, text=True, timeout=600,
+                          cwd=cwd)
+
+
+def test_bench_writes_table_plot_and_results(tmp_path):
+    r = run("bench", "--shapes", "analytic", "--names", "sphere_analytic,torus_analytic", "--variants", "clean,med",
+            "--points", "3000", "--estimators", "o3d-k30,init", "--out", str(tmp_path))
+    assert r.returncode == 0, r.stderr[-3000:]
+    md = (tmp_path / "bench.md").read_text()
+    assert "| o3d-k30 |" in md and "| init |" in md and "RMSE clean" in md and "sec/100K" in md
+    rows = json.loads((tmp_path / "results.json").read_text())
+    assert len(rows) == 2 * 2 * 2 and {r["estimator"] for r in rows} == {"o3d-k30", "init"}
+    assert all(0 <= r["rmse_u"] <= 90 and 0 <= r["rmse_o"] <= 180 for r in rows)
+    png = (tmp_path / "pgp.png").read_bytes()
+    assert png[:8] == b"\x89PNG\r\n\x1a\n" and len(png) > 10_000
+
+
+def test_demo_runs_and_writes_ply(tmp_path):
+    import open3d as o3d
+
+    r = run("demo", "--points", "4000", "--out", str(tmp_path))
+    assert r.returncode == 0, r.stderr[-3000:]
+    assert "RMSE unoriented" in r.stdout
+    plys = sorted(tmp_path.glob("*.ply"))
+    assert len(plys) == 2
+    pc = o3d.io.read_point_cloud(str(plys[1]))
+    assert len(pc.points) == 4000 and pc.has_normals()
+    assert np.isfinite(np.asarray(pc.normals)).all()
+
+
+def test_init_command_and_errors(tmp_path):
+    import open3d as o3d
+
+    rng = np.random.default_rng(0)
+    p = rng.normal(size=(2000, 3))
+    p /= np.linalg.norm(p, axis=1, keepdims=True)
+    src = tmp_path / "ball.ply"
+    o3d.io.write_point_cloud(str(src), o3d.geometry.PointCloud(o3d.utility.Vector3dVector(p)))
+    r = run("init", str(src), str(tmp_path / "out.ply"))
+    assert r.returncode == 0, r.stderr
+    out = o3d.io.read_point_cloud(str(tmp_path / "out.ply"))
+    assert np.array_equal(np.asarray(out.points), p)
+    assert (np.einsum("ij,ij->i", np.asarray(out.normals), p) > 0.99).mean() > 0.99
+    r = run("init", str(tmp_path / "missing.ply"), str(tmp_path / "x.ply"))
+    assert r.returncode == 2 and "not found" in r.stderr
+    r = run("bench", "--estimators", "magic", "--shapes", "analytic")
+    assert r.returncode == 2 and "unknown estimator" in r.stderr

@@ -1,0 +1,242 @@
+"""OCMG-Net modules, losses, patches, checkpoints and training (issue 3)."""
+import math
+
+import numpy as np
+import pytest
+import torch
+
+from ocmg_o3d import losses, protocol
+from ocmg_o3d.checkpoint import load_checkpoint, load_weights, save_weights
+from ocmg_o3d.initializer import estimate_initial_normals
+from ocmg_o3d.local_features import AttentionalFeatureFusion, LocalFeatureExtraction
+from ocmg_o3d.network import CPU, PAPER, OCMGNet, config_from_dict, count_parameters
+from ocmg_o3d.patches import build_batch, pca_frames, prepare_cloud
+from ocmg_o3d.qstn import QSTN, quaternion_to_matrix
+from ocmg_o3d.refine import NoModelError, refine_normals, refine_normals_array
+
+TINY = CPU.__class__(**{**CPU.__dict__, "name": "tiny", "n_patch": 48, "n_sample": 64,
+                        "qstn_widths": (16, 32, 64), "qstn_fc": (32, 16)})
+
+
+def _inputs(cfg, b=3, seed=0):
+    g = torch.Generator().manual_seed(seed)
+    return (torch.randn(b, cfg.n_patch, 3, generator=g), torch.randn(b, cfg.n_sample, 3, generator=g),
+            torch.nn.functional.normalize(torch.randn(b, 3, generator=g), dim=1))
+
+
+@pytest.mark.parametrize("cfg", [CPU, PAPER], ids=["cpu", "paper"])
+def test_output_shapes(cfg):
+    torch.manual_seed(0)
+    net = OCMGNet(cfg).eval()
+    with torch.inference_mode():
+        out = net(*_inputs(cfg, b=2))
+    m = net.n_kept()
+    shapes = {k: tuple(v.shape) for k, v in out.items()}
+    assert shapes == {"normal_u": (2, 3), "sgn_mst": (2,), "logit_pos": (2,), "logit_neg": (2,), "sign": (2,),
+                      "normal": (2, 3), "weights": (2, m), "rotation": (2, 3, 3)}
+    assert torch.allclose(out["normal"].norm(dim=1), torch.ones(2), atol=1e-5)
+
+
+def test_paper_parameter_count():
+    n = count_parameters(OCMGNet(PAPER))
+    assert n == 3_493_409, f"paper configuration has {n} parameters"  # DESIGN.md expects about 4.4 M
+
+
+def test_gradient_reaches_every_parameter():
+    torch.manual_seed(0)
+    net = OCMGNet(CPU)
+    p, d, n = _inputs(CPU, b=6)
+    out = net(p, d, n)
+    t = torch.nn.functional.normalize(torch.randn(6, 3), dim=1)
+    loss, _ = losses.total_loss(out, t, p[:, : net.n_kept()])
+    loss.backward()
+    dead = [k for k, v in net.named_parameters() if v.grad is None or not torch.any(v.grad != 0)]
+    assert not dead, f"no gradient reaches {dead}"
+
+
+def test_bias_free_head_is_odd():
+    net = OCMGNet(CPU)
+    F = torch.randn(5, CPU.pff_width)
+    assert net.wnp.linear.bias is None
+    assert torch.equal(net.wnp.normal(-F), -net.wnp.normal(F))
+
+
+def test_qstn_rotation_is_proper():
+    q = torch.randn(7, 4)
+    R = quaternion_to_matrix(q)
+    assert torch.allclose(R @ R.transpose(1, 2), torch.eye(3).expand(7, 3, 3), atol=1e-5)
+    assert torch.allclose(torch.det(R), torch.ones(7), atol=1e-5)
+    assert torch.allclose(quaternion_to_matrix(torch.tensor([[2.0, 0, 0, 0]])), torch.eye(3))
+    assert QSTN((8, 16, 32), (16, 8))(torch.randn(2, 3, 50)).shape == (2, 3, 3)
+
+
+def test_local_feature_extraction_and_fusion_shapes():
+    lfe = LocalFeatureExtraction(3, width=24, growth=12, n_blocks=4, k=16)
+    y = lfe(torch.randn(2, 3, 100), torch.randn(2, 3, 100))
+    assert lfe.out_channels == 60 and y.shape == (2, 60, 100)
+    aff = AttentionalFeatureFusion(60)
+    y1, y2 = torch.randn(2, 60, 100), torch.randn(2, 60, 100)
+    z = aff(y1, y2)
+    lo, hi = torch.minimum(y1, y2), torch.maximum(y1, y2)
+    assert torch.all(z >= lo - 1e-6) and torch.all(z <= hi + 1e-6), "fusion is not a convex mix"
+
+
+def test_losses_on_hand_computed_cases():
+    z = torch.tensor([[0.0, 0, 1]])
+    n45 = torch.tensor([[0.0, math.sqrt(0.5), math.sqrt(0.5)]])
+    assert losses.sine_loss(n45, z).item() == pytest.approx(math.sqrt(0.5), abs=1e-6)
+    assert losses.sine_loss(-z, z).item() == pytest.approx(0.0, abs=1e-7)  # sign-agnostic
+    R = quaternion_to_matrix(torch.tensor([[math.cos(math.pi / 8), math.sin(math.pi / 8), 0, 0]]))  # 45 deg about x
+    assert losses.qstn_z_loss(torch.eye(3)[None], z).item() == pytest.approx(0.0, abs=1e-7)
+    assert losses.qstn_z_loss(R, z).item() == pytest.approx(math.sqrt(0.5), abs=1e-6)
+    pts = torch.tensor([[[0.0, 0, 0], [1.0, 0, 0.1], [0.0, 1, 0.3]]])
+    # d2 = 0, 0.01, 0.09 -> delta = max(0.0025, 0.3 * 0.1 / 3 = 0.01) = 0.01
+    w = losses.weight_targets(pts, z)
+    assert torch.allclose(w, torch.tensor([[1.0, math.exp(-0.01 / 1e-4), math.exp(-0.09 / 1e-4)]]))
+    assert losses.weight_loss(torch.tensor([[1.0, 0.0, 0.0]]), pts, z).item() == pytest.approx(0.0, abs=1e-12)
+    lab = losses.sign_labels(torch.tensor([[0.0, 0, 1], [0, 0, 1]]), torch.tensor([1.0, -1.0]), z.expand(2, 3))
+    assert lab.tolist() == [1.0, 0.0]
+    lp, ln = torch.tensor([0.0]), torch.tensor([0.0])
+    assert losses.sign_loss(lp, ln, torch.tensor([1.0])).item() == pytest.approx(2 * math.log(2), abs=1e-6)
+    assert losses.contrastive_loss(lp, ln).item() == pytest.approx(1.0)
+    assert losses.contrastive_loss(torch.tensor([50.0]), torch.tensor([-50.0])).item() == pytest.approx(math.exp(-1))
+    assert losses.WEIGHTS == (0.1, 0.5, 1.0, 0.1, 0.1)
+
+
+def _cloud(n=4000, variant="med", name="torus_analytic"):
+    s = next(protocol.make_variants(name, (variant,), n_points=n))
+    init = estimate_initial_normals(s.points)
+    return s, prepare_cloud(s.points, init, clean_points=s.clean_points, clean_normals=s.clean_normals)
+
+
+def test_patches_frame_and_targets():
+    s, c = _cloud()
+    b = build_batch(c, np.arange(100), 64, 96, rng=np.random.default_rng(0), with_target=True)
+    assert b["patch"].shape == (100, 64, 3) and b["sample"].shape == (100, 96, 3)
+    assert np.all(b["init"][:, 2] >= 0), "initial normal not turned to z >= 0"
+    assert np.allclose(b["patch"][:, 0], 0) and np.allclose(b["sample"][:, 0], 0), "query is not first"
+    assert np.abs(b["patch"]).max() <= 1 + 1e-5
+    fr = b["frame"]
+    assert np.allclose(np.einsum("bji,bjk->bik", fr, fr), np.eye(3), atol=1e-9)
+    assert np.allclose(np.linalg.det(fr), 1)
+    # the frame's z is the PCA normal: the target (true normal) is close to +-z on a smooth torus
+    assert np.median(np.abs(b["target"][:, 2])) > 0.99
+    # the target maps back to the cloud's CND target exactly
+    back = np.einsum("bij,bj->bi", fr, b["target"].astype(np.float64))
+    assert np.allclose(back, c.target[:100], atol=1e-6)
+
+
+def test_pca_frames_are_rotation_equivariant():
+    rng = np.random.default_rng(0)
+    p = rng.normal(size=(5, 40, 3)) * [3, 2, 0.1]
+    init = np.tile([0, 0, 1.0], (5, 1))
+    Q, _ = np.linalg.qr(rng.normal(size=(3, 3)))
+    Q *= np.sign(np.linalg.det(Q))
+    f1, f2 = pca_frames(p, init), pca_frames(p @ Q.T, init @ Q.T)
+    assert np.allclose(np.einsum("ij,bjk->bik", Q, f1), f2, atol=1e-9)
+
+
+def test_reflection_augmentation_rate():
+    _, c = _cloud()
+    b = build_batch(c, np.arange(4000), 16, 16, rng=np.random.default_rng(0), augment=True, with_target=True)
+    assert 0.02 < b["reflected"].mean() < 0.04
+    assert np.all(b["init"][:, 2] >= 0)  # the initial normal is not reflected
+    assert (b["target"][b["reflected"], 2] < 0).mean() > 0.9
+
+
+def test_small_clouds_work():
+    rng = np.random.default_rng(0)
+    p = rng.normal(size=(30, 3)) * [1, 1, 0.01]
+    c = prepare_cloud(p, np.tile([0, 0, 1.0], (30, 1)))
+    b = build_batch(c, np.arange(30), 64, 100, rng=rng)
+    assert b["patch"].shape == (30, 64, 3) and b["sample"].shape == (30, 100, 3)
+    net = OCMGNet(TINY).eval()
+    n, conf = refine_normals_array(p, init=np.tile([0, 0, 1.0], (30, 1)), model=net)
+    assert n.shape == (30, 3) and np.isfinite(n).all() and ((conf >= 0) & (conf <= 1)).all()
+
+
+def test_output_rotates_with_input():
+    torch.manual_seed(0)
+    net = OCMGNet(TINY).eval()
+    s, _ = _cloud(n=1500)
+    init = estimate_initial_normals(s.points)
+    Q, _ = np.linalg.qr(np.random.default_rng(3).normal(size=(3, 3)))
+    Q *= np.sign(np.linalg.det(Q))
+    a, _ = refine_normals_array(s.points, init=init, model=net, seed=1)
+    b, _ = refine_normals_array(s.points @ Q.T + 5.0, init=init @ Q.T, model=net, seed=1)
+    err = np.degrees(np.arccos(np.clip(np.einsum("ij,ij->i", a @ Q.T, b), -1, 1)))
+    assert np.percentile(err, 99.5) < 1e-3, f"rotated output differs by up to {err.max():.2e} deg"
+
+
+def test_refine_requires_a_model():
+    p = np.random.default_rng(0).normal(size=(100, 3))
+    with pytest.raises(NoModelError, match="needs a trained model"):
+        refine_normals(p)
+
+
+def test_overfits_a_handful_of_patches():
+    torch.manual_seed(0)
+    _, c = _cloud()
+    b = build_batch(c, np.arange(0, 4000, 250), CPU.n_patch, CPU.n_sample, rng=np.random.default_rng(0),
+                    with_target=True)
+    x = {k: torch.from_numpy(b[k]) for k in ("patch", "sample", "init", "target")}
+    net = OCMGNet(CPU)
+    opt = torch.optim.Adam(net.parameters(), lr=2e-3)
+    hist = []
+    for _ in range(120):
+        out = net(x["patch"], x["sample"], x["init"])
+        loss, terms = losses.total_loss(out, x["target"], x["patch"][:, : net.n_kept()])
+        opt.zero_grad()
+        loss.backward()
+        opt.step()
+        hist.append(loss.item())
+    assert hist[-1] < hist[0] / 3, f"loss fell only from {hist[0]:.3f} to {hist[-1]:.3f}"
+
+
+def test_weights_round_trip_and_strict_loading(tmp_path):
+    torch.manual_seed(0)
+    net = OCMGNet(TINY).eval()
+    path = tmp_path / "m.safetensors"
+    digest = save_weights(net, path)
+    assert (tmp_path / "m.sha256").read_text().startswith(digest)
+    back = load_weights(path)
+    assert back.config == TINY
+    x = _inputs(TINY)
+    with torch.inference_mode():
+        assert torch.equal(net(*x)["normal"], back(*x)["normal"])
+    with pytest.raises(ValueError, match="differs from the requested"):
+        load_weights(path, config=CPU)
+    raw = bytearray(path.read_bytes())
+    raw[-5] ^= 0xFF
+    path.write_bytes(bytes(raw))
+    with pytest.raises(ValueError, match="sha256"):
+        load_weights(path)
+    junk = tmp_path / "junk.safetensors"
+    junk.write_bytes(b"not a safetensors file")
+    with pytest.raises(ValueError, match="not a readable safetensors"):
+        load_weights(junk, check_hash=False)
+    with pytest.raises(FileNotFoundError):
+        load_weights(tmp_path / "missing.safetensors")
+    with pytest.raises(ValueError, match="config mismatch"):
+        config_from_dict({"name": "x"})
+
+
+def test_resume_after_kill_matches_uninterrupted(tmp_path):
+    from ocmg_o3d import training
+
+    clouds = [_cloud(n=1500, variant=v)[1] for v in ("clean", "med")]
+    st = training.TrainSettings(config="cpu", steps=6, batch_size=8, clouds_per_batch=2, checkpoint_minutes=0.0,
+                                val_every=0)
+    full = training.train(clouds, tmp_path / "full", st, progress=False)
+    part = training.train(clouds, tmp_path / "part", st, progress=False, max_steps=3)
+    assert not part["finished"] and part["step"] == 3
+    rest = training.train(clouds, tmp_path / "part", st, progress=False, resume=True)
+    assert rest["finished"] and rest["step"] == 6
+    a = load_weights(full["weights"]).state_dict()
+    b = load_weights(rest["weights"]).state_dict()
+    worst = max(float((a[k].double() - b[k].double()).abs().max()) for k in a)
+    assert worst <= 1e-6, f"resumed run differs from the uninterrupted one by {worst:.2e}"
+    ck = load_checkpoint(tmp_path / "part" / "checkpoint.pt", config=CPU)
+    assert ck["step"] == 6
+    with pytest.raises(ValueError, match="not the requested"):
+        load_checkpoint(tmp_path / "part" / "checkpoint.pt", config=PAPER)
