@@ -1,16 +1,18 @@
-"""ocmg_o3d: correctly oriented normals for Open3D point clouds.
+"""ocmg_o3d: correctly oriented normals for Open3D point clouds (OCMG-Net).
 
 Public surface::
 
-    initial_normals(pcd, *, k=None, k_mst=None, seed=0)   # data-driven PCA + MST
-    estimate_initial_normals(points, ...)                 # the same on (N, 3) arrays
-    metrics, protocol, shapes, pcpnet                     # benchmark building blocks
+    initial_normals(pcd, *, k=None, k_mst=None, k_orient=None, seed=0)  # data-driven PCA + MST
+    estimate_initial_normals(points, ...)                               # the same on (N, 3) arrays
+    refine_normals(pcd, *, init=None, model=..., batch_size=256, seed=0)  # OCMG-Net refinement
+    metrics, protocol, shapes, pcpnet                                   # benchmark building blocks
 
-Importing the package does no work and does not import Open3D.
+Importing the package does no work and does not import Open3D or torch.
 """
 
 from . import metrics, pcpnet, protocol, shapes
 from .initializer import InitInfo, estimate_initial_normals, initial_normals
+from .refine import NoModelError, refine_normals, refine_normals_array
 
 __version__ = "0.1.0"
 
@@ -18,6 +20,9 @@ __all__ = [
     "initial_normals",
     "estimate_initial_normals",
     "InitInfo",
+    "refine_normals",
+    "refine_normals_array",
+    "NoModelError",
     "metrics",
     "protocol",
     "shapes",

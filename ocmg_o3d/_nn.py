@@ -39,37 +39,30 @@ def gather(features: torch.Tensor, idx: torch.Tensor) -> torch.Tensor:
     return features.gather(2, flat).reshape(b, c, m, k)
 
 
-def mlp1d(channels, *, last_act: bool = True) -> nn.Sequential:
-    """Shared per-point MLP (1x1 Conv1d + BatchNorm + ReLU)."""
+def _mlp(layer, norm, channels, last_act: bool) -> nn.Sequential:
+    """``layer(a, b, bias) + norm(b) + ReLU`` per step; the last step plain (with bias) unless ``last_act``."""
     layers = []
     for i, (a, b) in enumerate(zip(channels[:-1], channels[1:])):
-        last = i == len(channels) - 2
-        layers.append(nn.Conv1d(a, b, 1, bias=last and not last_act))
-        if not last or last_act:
-            layers += [nn.BatchNorm1d(b), nn.ReLU(inplace=True)]
+        act = i < len(channels) - 2 or last_act
+        layers.append(layer(a, b, not act))
+        if act:
+            layers += [norm(b), nn.ReLU(inplace=True)]
     return nn.Sequential(*layers)
+
+
+def mlp1d(channels, *, last_act: bool = True) -> nn.Sequential:
+    """Shared per-point MLP (1x1 Conv1d + BatchNorm + ReLU)."""
+    return _mlp(lambda a, b, bias: nn.Conv1d(a, b, 1, bias=bias), nn.BatchNorm1d, channels, last_act)
 
 
 def mlp2d(channels, *, last_act: bool = True) -> nn.Sequential:
     """Shared per-edge MLP (1x1 Conv2d + BatchNorm + ReLU)."""
-    layers = []
-    for i, (a, b) in enumerate(zip(channels[:-1], channels[1:])):
-        last = i == len(channels) - 2
-        layers.append(nn.Conv2d(a, b, 1, bias=last and not last_act))
-        if not last or last_act:
-            layers += [nn.BatchNorm2d(b), nn.ReLU(inplace=True)]
-    return nn.Sequential(*layers)
+    return _mlp(lambda a, b, bias: nn.Conv2d(a, b, 1, bias=bias), nn.BatchNorm2d, channels, last_act)
 
 
 def mlp_fc(channels, *, last_act: bool = False) -> nn.Sequential:
     """Fully connected MLP on ``(B, C)`` vectors (Linear + BatchNorm + ReLU)."""
-    layers = []
-    for i, (a, b) in enumerate(zip(channels[:-1], channels[1:])):
-        last = i == len(channels) - 2
-        layers.append(nn.Linear(a, b))
-        if not last or last_act:
-            layers += [nn.BatchNorm1d(b), nn.ReLU(inplace=True)]
-    return nn.Sequential(*layers)
+    return _mlp(lambda a, b, bias: nn.Linear(a, b), nn.BatchNorm1d, channels, last_act)
 
 
 class ResBlock1d(nn.Module):

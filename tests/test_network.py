@@ -240,3 +240,30 @@ def test_resume_after_kill_matches_uninterrupted(tmp_path):
     assert ck["step"] == 6
     with pytest.raises(ValueError, match="not the requested"):
         load_checkpoint(tmp_path / "part" / "checkpoint.pt", config=PAPER)
+
+
+def test_training_from_pcpnet_folder_and_cli(tmp_path):
+    import subprocess
+    import sys
+
+    from ocmg_o3d import pcpnet, training
+
+    s = next(protocol.make_variants("sphere_analytic", ("clean",), n_points=1200))
+    pcpnet.write_cloud(tmp_path / "pc", "ball100k", s.points, s.normals)
+    pcpnet.write_cloud(tmp_path / "pc", "ball100k_noise_white_1.00e-02", s.points + 0.005, s.normals)
+    pcpnet.write_list(tmp_path / "pc" / "train.txt", ["ball100k", "ball100k_noise_white_1.00e-02"])
+    clouds = training.load_training_clouds(f"pcpnet:{tmp_path / 'pc'}:train.txt", variants=(), n_points=0, seed=0,
+                                           cache_dir=tmp_path / "cache", progress=False)
+    assert [c.name for c in clouds] == ["ball100k/clean", "ball100k/low"]
+    assert len(list((tmp_path / "cache").glob("*.npy"))) == 2  # initial normals cached
+    # the low-noise cloud's target is the clean counterpart's normal of its nearest clean point
+    assert (np.einsum("ij,ij->i", clouds[1].target, s.normals) > 0.99).mean() > 0.99
+    r = subprocess.run([sys.executable, "-m", "ocmg_o3d", "train", "--data", "analytic", "--val-names",
+                        "torus_analytic", "--variants", "clean,med", "--points", "1500", "--steps", "3",
+                        "--batch-size", "8", "--val-every", "2", "--out", str(tmp_path / "run")],
+                       capture_output=True, text=True, timeout=600)
+    assert r.returncode == 0, r.stderr[-3000:]
+    assert (tmp_path / "run" / "model.safetensors").is_file() and (tmp_path / "run" / "model.sha256").is_file()
+    log = (tmp_path / "run" / "log.jsonl").read_text()
+    assert "val_rmse_net_u" in log
+    assert load_weights(tmp_path / "run" / "model.safetensors").config == CPU
