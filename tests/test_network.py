@@ -42,12 +42,13 @@ def test_paper_parameter_count():
     assert n == 3_493_409, f"paper configuration has {n} parameters"  # DESIGN.md expects about 4.4 M
 
 
-def test_gradient_reaches_every_parameter():
+@pytest.mark.parametrize("cfg", [CPU, PAPER], ids=["cpu", "paper"])
+def test_gradient_reaches_every_parameter(cfg):
     torch.manual_seed(0)
-    net = OCMGNet(CPU)
-    p, d, n = _inputs(CPU, b=6)
+    net = OCMGNet(cfg)
+    p, d, n = _inputs(cfg, b=3)
     out = net(p, d, n)
-    t = torch.nn.functional.normalize(torch.randn(6, 3), dim=1)
+    t = torch.nn.functional.normalize(torch.randn(3, 3), dim=1)
     loss, _ = losses.total_loss(out, t, p[:, : net.n_kept()])
     loss.backward()
     dead = [k for k, v in net.named_parameters() if v.grad is None or not torch.any(v.grad != 0)]
@@ -59,6 +60,44 @@ def test_bias_free_head_is_odd():
     F = torch.randn(5, CPU.pff_width)
     assert net.wnp.linear.bias is None
     assert torch.equal(net.wnp.normal(-F), -net.wnp.normal(F))
+
+
+def test_hierarchy_sizes_and_globals():
+    from ocmg_o3d.hierarchy import HierarchicalFusion
+
+    h = HierarchicalFusion(32, 16, PAPER.hier_ratios, (8, 8, 4, 4))
+    assert h.sizes(700) == [467, 311, 207, 207]
+    assert [layer.odd for layer in h.layers] == [True, False, True, False]
+    p, f = torch.randn(2, 3, 700), torch.randn(2, 32, 700)
+    p_last, f_last, globals_ = h(p, f)
+    assert torch.equal(p_last, p[:, :, :207]), "kept points must be the first (nearest) ones"
+    assert f_last.shape == (2, 32, 207) and [g.shape for g in globals_] == [(2, 16)] * 4
+    h2 = HierarchicalFusion(32, 16, (0.5, 0.5, 1.0), (4, 4, 4), output_global=True)
+    assert len(h2(p, f)[2]) == 4
+
+
+def test_sign_heads_see_negated_features():
+    from ocmg_o3d.heads import SignRefinement
+
+    torch.manual_seed(0)
+    sr = SignRefinement(8, 4, 4, (16, 8)).eval()
+    sr.neg.load_state_dict(sr.pos.state_dict())  # same weights: phi-(F-) must equal phi+(-F+)
+    F, FP, FD = torch.randn(5, 8), torch.randn(5, 4), torch.randn(5, 4)
+    s = torch.tensor([1.0, -1.0, 1.0, -1.0, 1.0])
+    lp, ln = sr(F, s, FP, FD)
+    lp_flipped, _ = sr(F, -s, FP, FD)
+    assert torch.allclose(ln, lp_flipped), "F- is not -F+"
+
+
+def test_global_sample_is_distance_weighted():
+    s, c = _cloud(n=8000)
+    b = build_batch(c, np.arange(0, 8000, 80), 32, 256, rng=np.random.default_rng(0))
+    d_sample = np.linalg.norm(b["sample"][:, 1:], axis=2).mean()
+    rng = np.random.default_rng(1)
+    uni = (c.points[rng.integers(8000, size=(100, 255))] - c.points[np.arange(0, 8000, 80)][:, None]) / c.diag
+    d_uniform = np.linalg.norm(uni, axis=2).mean()
+    assert d_sample < 0.9 * d_uniform, f"sample mean distance {d_sample:.3f} vs uniform {d_uniform:.3f}"
+    assert len(np.unique(b["sample"][0].round(9), axis=0)) == 256, "draw is not without replacement"
 
 
 def test_qstn_rotation_is_proper():
@@ -240,6 +279,38 @@ def test_resume_after_kill_matches_uninterrupted(tmp_path):
     assert ck["step"] == 6
     with pytest.raises(ValueError, match="not the requested"):
         load_checkpoint(tmp_path / "part" / "checkpoint.pt", config=PAPER)
+
+
+def test_resume_after_kill_9(tmp_path):
+    """Kill a training process hard after a checkpoint, resume it, compare with an uninterrupted run."""
+    import subprocess
+    import sys
+    import time
+
+    args = [sys.executable, "-m", "ocmg_o3d", "train", "--data", "analytic", "--val-names", "torus_analytic",
+            "--variants", "clean,med", "--points", "1500", "--steps", "12", "--batch-size", "8",
+            "--val-every", "0", "--checkpoint-minutes", "0", "--cache", str(tmp_path / "cache")]
+    full = subprocess.run(args + ["--out", str(tmp_path / "full")], capture_output=True, text=True, timeout=600)
+    assert full.returncode == 0, full.stderr[-2000:]
+    proc = subprocess.Popen(args + ["--out", str(tmp_path / "killed")], stdout=subprocess.DEVNULL,
+                            stderr=subprocess.DEVNULL)
+    ck = tmp_path / "killed" / "checkpoint.pt"
+    t0 = time.time()
+    while time.time() - t0 < 300:
+        if ck.is_file() and load_checkpoint(ck)["step"] >= 3:
+            break
+        time.sleep(0.05)
+    proc.kill()
+    proc.wait()
+    killed_at = load_checkpoint(ck)["step"]
+    assert 3 <= killed_at < 12, f"kill landed at step {killed_at}"
+    res = subprocess.run(args + ["--out", str(tmp_path / "killed"), "--resume"], capture_output=True, text=True,
+                         timeout=600)
+    assert res.returncode == 0, res.stderr[-2000:]
+    a = load_weights(tmp_path / "full" / "model.safetensors").state_dict()
+    b = load_weights(tmp_path / "killed" / "model.safetensors").state_dict()
+    worst = max(float((a[k].double() - b[k].double()).abs().max()) for k in a)
+    assert worst <= 1e-6, f"resumed after kill at step {killed_at}: differs by {worst:.2e}"
 
 
 def test_training_from_pcpnet_folder_and_cli(tmp_path):
