@@ -1,4 +1,4 @@
-"""Command line: ``ocmg-o3d {demo,init,bench,train}``.
+"""Command line: ``ocmg-o3d {demo,init,bench,train,gallery}``.
 
 Exit codes: 0 success, 1 failure while running, 2 bad arguments or input.
 Errors go to stderr as one line.
@@ -114,6 +114,15 @@ def _train(a) -> int:
     return 0
 
 
+def _gallery(a) -> int:
+    from .gallery import render_gallery
+
+    for p in render_gallery(a.out, shapes=tuple(a.shapes.split(",")), noise=a.noise, n_points=a.points,
+                            seed=a.seed):
+        print(f"wrote {p}")
+    return 0
+
+
 def _parser() -> argparse.ArgumentParser:
     from .protocol import VARIANTS
 
@@ -161,6 +170,13 @@ def _parser() -> argparse.ArgumentParser:
     t.add_argument("--device", default="cpu", choices=["cpu", "cuda"])
     t.add_argument("--cache", default=None, help="folder caching initial normals of the training clouds")
     t.set_defaults(func=_train)
+    g = sub.add_parser("gallery", help="render result pictures headless (OffscreenRenderer)")
+    g.add_argument("--out", default="gallery")
+    g.add_argument("--shapes", default="cube_analytic_smooth,torus_analytic")
+    g.add_argument("--noise", default="high", choices=["low", "med", "high"])
+    g.add_argument("--points", type=int, default=30_000)
+    g.add_argument("--seed", type=int, default=0)
+    g.set_defaults(func=_gallery)
     return p
 
 

@@ -140,3 +140,27 @@ def test_recon_script(tmp_path):
     assert r.returncode == 2 and "needs a trained model" in r.stderr
     r = run(str(tmp_path / "missing.ply"), str(tmp_path / "x.ply"))
     assert r.returncode == 2 and "not found" in r.stderr
+
+
+def test_headless_render_in_subprocess(tmp_path):
+    import subprocess
+    import sys
+    import textwrap
+
+    code = textwrap.dedent(f"""
+        import numpy as np
+        from ocmg_o3d.gallery import Renderer, normal_colors
+        rng = np.random.default_rng(0)
+        p = rng.normal(size=(8000, 3)); p /= np.linalg.norm(p, axis=1, keepdims=True)
+        r = Renderer(200, 160)
+        a = r.cloud(p, normal_colors(p))
+        b = r.cloud(p, normal_colors(-p))
+        np.save(r"{tmp_path / 'a.npy'}", a); np.save(r"{tmp_path / 'b.npy'}", b)
+    """)
+    res = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=300)
+    assert res.returncode == 0, res.stderr[-3000:]
+    a, b = np.load(tmp_path / "a.npy"), np.load(tmp_path / "b.npy")
+    assert a.shape == (160, 200, 3) and a.dtype == np.uint8
+    assert a.reshape(-1, 3).std(axis=0).max() > 10, "image is blank"
+    diff = np.abs(a.astype(int) - b.astype(int)).mean()
+    assert diff > 5, f"two opposite normal fields render almost alike (mean abs diff {diff:.2f})"

@@ -1,0 +1,155 @@
+"""Headless renders of results (Open3D OffscreenRenderer; Vulkan on llvmpipe without a GPU).
+
+Open3D aborts at exit when two OffscreenRenderers were alive in one process,
+so :class:`Renderer` wraps a single one that every picture reuses; create one
+per process (the gallery command does).
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+
+__all__ = ["Renderer", "normal_colors", "error_colors", "render_gallery"]
+
+
+def normal_colors(normals: np.ndarray) -> np.ndarray:
+    """RGB in [0, 1] from unit normals: ``(n + 1) / 2``."""
+    return np.clip((np.asarray(normals, dtype=np.float64) + 1.0) / 2.0, 0.0, 1.0)
+
+
+def error_colors(angles: np.ndarray, *, vmax: float = 60.0) -> np.ndarray:
+    """Heat-map RGB for angle errors in degrees (0 blue ... ``vmax`` and above red)."""
+    import matplotlib
+
+    return matplotlib.colormaps["jet"](np.clip(np.asarray(angles) / vmax, 0.0, 1.0))[:, :3]
+
+
+class Renderer:
+    """One reusable offscreen renderer.
+
+    Parameters
+    ----------
+    width, height : int, default 480, 400
+    """
+
+    def __init__(self, width: int = 480, height: int = 400):
+        import open3d as o3d
+
+        self._o3d = o3d
+        self._r = o3d.visualization.rendering.OffscreenRenderer(int(width), int(height))
+        self._r.scene.set_background([1.0, 1.0, 1.0, 1.0])
+
+    def _camera(self, pts: np.ndarray, view) -> None:
+        centre = (pts.min(axis=0) + pts.max(axis=0)) / 2.0
+        radius = float(np.linalg.norm(np.ptp(pts, axis=0))) / 2.0 or 1.0
+        d = np.asarray(view, dtype=np.float64)
+        d /= np.linalg.norm(d)
+        eye = centre + d * radius * 2.6
+        up = np.array([0.0, 0.0, 1.0]) if abs(d[2]) < 0.9 else np.array([0.0, 1.0, 0.0])
+        self._r.setup_camera(45.0, centre, eye, up)
+
+    def cloud(self, points, colors, *, view=(1.0, -1.2, 0.8), point_size: float = 2.0) -> np.ndarray:
+        """Render a coloured cloud; returns an ``(H, W, 3) uint8`` image."""
+        o3d = self._o3d
+        pts = np.asarray(points, dtype=np.float64)
+        pc = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(pts))
+        pc.colors = o3d.utility.Vector3dVector(np.asarray(colors, dtype=np.float64))
+        mat = o3d.visualization.rendering.MaterialRecord()
+        mat.shader, mat.point_size = "defaultUnlit", float(point_size)
+        return self._draw(pc, mat, pts, view)
+
+    def mesh(self, mesh, *, view=(1.0, -1.2, 0.8), color=(0.75, 0.78, 0.85)) -> np.ndarray:
+        """Render a lit triangle mesh; returns an ``(H, W, 3) uint8`` image."""
+        o3d = self._o3d
+        m = o3d.geometry.TriangleMesh(mesh)
+        m.compute_vertex_normals()
+        m.paint_uniform_color(list(color))
+        mat = o3d.visualization.rendering.MaterialRecord()
+        mat.shader = "defaultLit"
+        return self._draw(m, mat, np.asarray(m.vertices), view)
+
+    def _draw(self, geom, mat, pts, view) -> np.ndarray:
+        scene = self._r.scene
+        scene.clear_geometry()
+        scene.add_geometry("g", geom, mat)
+        scene.scene.set_sun_light([-0.5, 0.5, -1.0], [1.0, 1.0, 1.0], 75000)
+        scene.scene.enable_sun_light(True)
+        self._camera(pts, view)
+        return np.asarray(self._r.render_to_image()).copy()
+
+
+def _panel(images, titles, path, suptitle: str) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, axes = plt.subplots(1, len(images), figsize=(3.6 * len(images), 3.4))
+    for ax, im, t in zip(np.atleast_1d(axes), images, titles):
+        ax.imshow(im)
+        ax.set_title(t, fontsize=9)
+        ax.axis("off")
+    fig.suptitle(suptitle, fontsize=10)
+    fig.tight_layout()
+    fig.savefig(path, dpi=100)
+    plt.close(fig)
+
+
+def render_gallery(out_dir, *, shapes=("cube_analytic_smooth", "torus_analytic"), noise: str = "high",
+                   n_points: int = 30_000, seed: int = 0, progress: bool = True) -> list[Path]:
+    """Render the gallery into ``out_dir``; returns the written PNG paths.
+
+    Pictures: clouds coloured by their initial normals; CND error heat maps
+    (Open3D PCA+MST k=30 vs the ocmg_o3d initialiser) on the ``noise``
+    variant; Poisson meshes from each normal source; denoising before/after.
+    """
+    from tqdm import tqdm
+
+    from . import metrics, protocol
+    from .bench import get_estimator
+    from .denoising import denoise_points
+    from .reconstruction import reconstruct
+
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    sources = {"Open3D PCA+MST k=30": get_estimator("o3d-k30"), "ocmg_o3d initialiser": get_estimator("init")}
+    # compute everything before the renderer exists: Open3D's Poisson was seen to hang
+    # when run while an OffscreenRenderer is alive in the same process
+    jobs = []
+    for name in tqdm(shapes, desc="gallery data", disable=not progress):
+        s = next(protocol.make_variants(name, (noise,), n_points=n_points, seed=seed))
+        normals = {k: e.fn(s.points, seed) for k, e in sources.items()}
+        cnd = metrics.cnd_targets(s.points, s.clean_points, s.clean_normals)
+        errors = {}
+        for k, n in normals.items():
+            flip = metrics.needs_global_flip(n, cnd)
+            errors[k] = metrics.angle_errors(-n if flip else n, cnd, oriented=True)
+        meshes = {k: reconstruct(s.points, normals=n, depth=7) for k, n in normals.items()}
+        denoised = denoise_points(s.points, normals["ocmg_o3d initialiser"])
+        jobs.append((name, s, normals, errors, meshes, denoised))
+    r = Renderer()
+    written = []
+    for name, s, normals, errors, meshes, denoised in tqdm(jobs, desc="gallery renders", disable=not progress):
+        imgs, titles = [r.cloud(s.points, normal_colors(s.normals))], ["true normals"]
+        for k, ang in errors.items():
+            imgs.append(r.cloud(s.points, error_colors(ang)))
+            titles.append(f"{k}\noriented CND {metrics.rmse(ang):.1f} deg")
+        path = out / f"{name}_{noise}_cnd_error.png"
+        _panel(imgs, titles, path, f"{name}, {noise} noise: oriented CND error (blue 0, red >= 60 deg)")
+        written.append(path)
+        path = out / f"{name}_{noise}_normals.png"
+        _panel([r.cloud(s.points, normal_colors(n)) for n in normals.values()], list(normals), path,
+               f"{name}, {noise} noise: points coloured by normal (n + 1) / 2")
+        written.append(path)
+        path = out / f"{name}_{noise}_poisson.png"
+        _panel([r.mesh(m) for m in meshes.values()], [f"Poisson from {k}" for k in meshes], path,
+               f"{name}, {noise} noise: Poisson surfaces (depth 7)")
+        written.append(path)
+        col = normal_colors(normals["ocmg_o3d initialiser"])
+        path = out / f"{name}_{noise}_denoise.png"
+        _panel([r.cloud(s.points, col), r.cloud(denoised, col)], ["noisy input", "denoised (initialiser normals)"],
+               path, f"{name}, {noise} noise: normal-guided denoising (15 neighbours, 15 iterations)")
+        written.append(path)
+    return written
