@@ -6,7 +6,7 @@ import numpy as np
 
 from ._validation import as_points
 
-__all__ = ["cloud_points", "cloud_normals", "with_normals"]
+__all__ = ["cloud_points", "cloud_normals", "with_normals", "read_cloud"]
 
 
 def _is_tensor_cloud(pcd) -> bool:
@@ -69,3 +69,26 @@ def with_normals(pcd, normals: np.ndarray):
         out.point.normals = o3d.core.Tensor(normals)
         return out
     return normals
+
+
+def read_cloud(path):
+    """Read a point-cloud file with Open3D, raising instead of Open3D's silent empty cloud.
+
+    Raises
+    ------
+    FileNotFoundError
+        If ``path`` does not exist.
+    ValueError
+        If no points could be read (unknown extension, empty or broken file).
+    """
+    from pathlib import Path
+
+    import open3d as o3d
+
+    src = Path(path)
+    if not src.is_file():
+        raise FileNotFoundError(f"input file not found: {src}")
+    pcd = o3d.io.read_point_cloud(str(src))
+    if len(pcd.points) == 0:
+        raise ValueError(f"{src}: no points read (unsupported extension, empty or broken file)")
+    return pcd

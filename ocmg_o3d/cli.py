@@ -47,14 +47,10 @@ def _demo(a) -> int:
 def _init(a) -> int:
     import open3d as o3d
 
+    from ._o3d import read_cloud
     from .initializer import initial_normals
 
-    src = Path(a.input)
-    if not src.is_file():
-        raise FileNotFoundError(f"input file not found: {src}")
-    pcd = o3d.io.read_point_cloud(str(src))
-    if len(pcd.points) == 0:
-        raise ValueError(f"{src}: no points read (unsupported or empty file)")
+    pcd = read_cloud(a.input)
     res = initial_normals(pcd, k=a.k, seed=a.seed)
     if not o3d.io.write_point_cloud(str(a.output), res, write_ascii=False):
         raise OSError(f"could not write {a.output}")

@@ -28,14 +28,11 @@ def main(argv=None) -> int:
     import open3d as o3d
 
     import ocmg_o3d
+    from ocmg_o3d._o3d import read_cloud
 
     try:
         src = Path(a.input)
-        if not src.is_file():
-            raise FileNotFoundError(f"input file not found: {src}")
-        pcd = o3d.io.read_point_cloud(str(src))
-        if len(pcd.points) == 0:
-            raise ValueError(f"{src}: no points read (unsupported or empty file)")
+        pcd = read_cloud(src)
         if a.normals == "initial":
             pcd = ocmg_o3d.initial_normals(pcd, seed=a.seed)
         elif a.normals == "ocmg":
