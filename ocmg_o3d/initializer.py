@@ -11,7 +11,7 @@ Pipeline, all in float64 on a recentred, unit-diagonal copy of the points:
    per connected component of the k-nearest-neighbour graph with Open3D's
    ``orient_normals_consistent_tangent_plane`` (Hoppe's MST, graph k=10),
    run on a copy jittered by 1e-6 of the diagonal, which avoids qhull's
-   degenerate and very slow cases on planar parts (249 s -> 4 s on fandisk);
+   degenerate and very slow cases on planar parts (DESIGN.md: 249 s -> 4 s on 100K points of fandisk);
 5. each component's guide is flipped as a whole to point outward, judged by
    the sign of its divergence-theorem volume ``sum_i (p_i - c) . n_i a_i``;
 6. the output normals take the guide's signs (``sign(n . guide)``).
