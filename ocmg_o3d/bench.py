@@ -138,17 +138,6 @@ def _table(rows, estimators, variants, metric_pair, title):
     return "\n".join(out)
 
 
-def summary(rows, estimators, variants=protocol.VARIANTS) -> dict:
-    """``{estimator: {metric: 6-variant average of per-variant shape means}}``."""
-    out = {}
-    for est in estimators:
-        er = [r for r in rows if r["estimator"] == est]
-        out[est] = {k: float(np.mean([np.mean([r[k] for r in er if r["variant"] == v]) for v in variants]))
-                    for k in ("rmse_u", "rmse_o", "cnd_u", "cnd_o", "auc_u", "auc_o")}
-        out[est]["sec_per_100k"] = float(np.mean([r["seconds"] * 1e5 / r["n_points"] for r in er]))
-    return out
-
-
 def render_markdown(rows, estimators, variants=protocol.VARIANTS) -> str:
     """The paper's table layout, unoriented and oriented, as markdown."""
     shapes = sorted({r["shape"] for r in rows})
@@ -169,7 +158,7 @@ def render_markdown(rows, estimators, variants=protocol.VARIANTS) -> str:
 def per_shape_markdown(rows, estimators, key: str = "rmse_o") -> str:
     """Per-shape table of one metric (averaged over variants)."""
     shapes = sorted({r["shape"] for r in rows})
-    out = [f"| shape | " + " | ".join(estimators) + " |", "|" + "---|" * (len(estimators) + 1)]
+    out = ["| shape | " + " | ".join(estimators) + " |", "|" + "---|" * (len(estimators) + 1)]
     for s in shapes:
         cells = [np.mean([r[key] for r in rows if r["shape"] == s and r["estimator"] == e]) for e in estimators]
         out.append(f"| {s} | " + " | ".join(f"{c:.2f}" for c in cells) + " |")

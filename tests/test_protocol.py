@@ -2,7 +2,6 @@ import numpy as np
 import pytest
 
 from ocmg_o3d import protocol, shapes
-from ocmg_o3d.protocol import MeshShape
 
 
 def grid_plane_mesh(n=60):
@@ -128,11 +127,9 @@ def test_annotated_normals_point_outward_on_generated_mesh():
     import open3d as o3d
 
     m = o3d.geometry.TriangleMesh.create_sphere(radius=2.0, resolution=30)
-    shape = MeshShape("o3d_sphere", None)
     v, f = np.asarray(m.vertices), np.asarray(m.triangles)
     p, n = protocol.sample_mesh(v, f, 20_000, np.random.default_rng(0))
     assert (np.einsum("ij,ij->i", p, n) > 0).all(), "face normals of a closed outward mesh point inward"
-    assert shape.name == "o3d_sphere"
 
 
 @pytest.mark.shared
