@@ -4,9 +4,10 @@ Public surface::
 
     initial_normals(pcd, *, k=None, k_mst=None, k_orient=None, seed=0)  # data-driven PCA + MST
     estimate_initial_normals(points, ...)                               # the same on (N, 3) arrays
-    refine_normals(pcd, *, init=None, model=..., batch_size=256, seed=0)  # OCMG-Net refinement
+    refine_normals(pcd, *, init=None, model=None, mode="fast", seed=0)  # OCMG-Net refinement
     reconstruct(pcd, *, depth=8, backend="open3d", trim=0.0)            # Poisson surface
     denoise(pcd, *, normals=None, iterations=15, k=15)                  # normal-guided denoising
+    read_cloud(path), write_cloud(path, pcd)                            # ply pcd npz xyz xyzn las laz
     metrics, protocol, shapes, pcpnet                                   # benchmark building blocks
 
 Importing the package does no work and does not import Open3D or torch.
@@ -14,6 +15,7 @@ Importing the package does no work and does not import Open3D or torch.
 
 from . import metrics, pcpnet, protocol, shapes
 from .initializer import InitInfo, estimate_initial_normals, initial_normals
+from .cloud_io import read_cloud, write_cloud
 from .denoising import denoise
 from .reconstruction import reconstruct
 from .refine import NoModelError, refine_normals, refine_normals_array
@@ -29,6 +31,8 @@ __all__ = [
     "NoModelError",
     "reconstruct",
     "denoise",
+    "read_cloud",
+    "write_cloud",
     "metrics",
     "protocol",
     "shapes",

@@ -72,23 +72,7 @@ def with_normals(pcd, normals: np.ndarray):
 
 
 def read_cloud(path):
-    """Read a point-cloud file with Open3D, raising instead of Open3D's silent empty cloud.
+    """Alias of :func:`ocmg_o3d.cloud_io.read_cloud` (kept for the recon scripts)."""
+    from .cloud_io import read_cloud as _read
 
-    Raises
-    ------
-    FileNotFoundError
-        If ``path`` does not exist.
-    ValueError
-        If no points could be read (unknown extension, empty or broken file).
-    """
-    from pathlib import Path
-
-    import open3d as o3d
-
-    src = Path(path)
-    if not src.is_file():
-        raise FileNotFoundError(f"input file not found: {src}")
-    pcd = o3d.io.read_point_cloud(str(src))
-    if len(pcd.points) == 0:
-        raise ValueError(f"{src}: no points read (unsupported extension, empty or broken file)")
-    return pcd
+    return _read(path)

@@ -29,7 +29,10 @@ def as_points(points, *, name: str = "points", min_points: int = 1) -> np.ndarra
     TypeError
         If the input is not numeric.
     ValueError
-        On a wrong shape, too few points, or non-finite coordinates.
+        On a wrong shape, too few points, non-finite coordinates, or float32
+        (or narrower) coordinates whose rounding at their magnitude exceeds
+        5 % of the typical point spacing (survey offsets stored as float32:
+        the geometry is already lost, and no normal can be trusted).
     """
     try:
         arr = np.asarray(points)
@@ -43,6 +46,8 @@ def as_points(points, *, name: str = "points", min_points: int = 1) -> np.ndarra
     n = arr.shape[0]
     if n < min_points:
         raise ValueError(f"{name} has {n} point{'s' if n != 1 else ''}; need at least {min_points}")
+    narrow = np.issubdtype(arr.dtype, np.floating) and np.finfo(arr.dtype).bits < 64
+    src_dtype = arr.dtype
     arr = np.ascontiguousarray(arr, dtype=np.float64)
     finite = np.isfinite(arr).all(axis=1)
     if not finite.all():
@@ -51,7 +56,24 @@ def as_points(points, *, name: str = "points", min_points: int = 1) -> np.ndarra
             f"{name} has {bad.size} of {n} points with NaN or Inf coordinates "
             f"(first at index {int(bad[0])}); remove them first, e.g. with "
             f"pcd.remove_non_finite_points()")
+    if narrow and n >= 2:
+        _check_precision(arr, src_dtype, name)
     return arr
+
+
+def _check_precision(arr: np.ndarray, dtype, name: str) -> None:
+    """Raise when ``dtype`` rounding at the coordinates' magnitude is coarse against the point spacing."""
+    extent = float(np.ptp(arr, axis=0).max())
+    if extent == 0.0:
+        return
+    spacing = extent / np.sqrt(arr.shape[0])  # typical spacing of a surface sample
+    ulp = float(np.spacing(dtype.type(np.abs(arr).max())))
+    if ulp > 0.05 * spacing:
+        raise ValueError(
+            f"{name} is {dtype} with coordinates up to {np.abs(arr).max():.4g}: they are rounded to "
+            f"steps of {ulp:.3g}, {ulp / spacing:.2g}x the typical point spacing (~{spacing:.3g}); the shape is "
+            f"already distorted. Load the coordinates as float64, or subtract an offset before "
+            f"converting to {dtype}")
 
 
 def as_normals(normals, n: int, *, name: str = "normals") -> np.ndarray:

@@ -4,7 +4,11 @@ Estimators are named:
 
 - ``o3d-k<K>``: Open3D ``estimate_normals`` (KNN K) + ``orient_normals_consistent_tangent_plane(K)``;
 - ``o3d-pca<K>-mst<M>``: the same with separate sizes (the authors' setting is ``o3d-pca112-mst10``);
-- ``init``: ocmg_o3d's data-driven initialiser (:func:`ocmg_o3d.estimate_initial_normals`).
+- ``init``: ocmg_o3d's data-driven initialiser (:func:`ocmg_o3d.estimate_initial_normals`);
+- ``ocmg``, ``ocmg-balanced``, ``ocmg-accurate``: :func:`ocmg_o3d.refine_normals_array` in that mode
+  (default: ``fast``), initialised by ``init``, with the shipped model or ``model``;
+- ``ocmg@<estimator>``: the same network (fast mode) refining another estimator's normals,
+  e.g. ``ocmg@o3d-k30`` (timed together: the other estimator plus the refinement).
 
 The Open3D baselines are called as a user would (raw coordinates, float64),
 except that the MST runs on a copy jittered by 1e-6 of the bounding-box
@@ -50,8 +54,37 @@ def _o3d_pca_mst(points: np.ndarray, k_pca: int, k_mst: int, seed: int) -> np.nd
     return np.asarray(pj.normals, dtype=np.float64).copy()
 
 
-def get_estimator(name: str) -> Estimator:
-    """Resolve an estimator name (see the module docstring)."""
+def _ocmg(points, seed, *, mode, source, model):
+    from .refine import refine_normals_array
+
+    init = None if source is None else source.fn(points, seed)
+    return refine_normals_array(points, init=init, model=model, mode=mode, seed=seed)[0]
+
+
+_OCMG = re.compile(r"ocmg(?:-(fast|balanced|accurate))?(?:@(.+))?")
+
+
+def _ocmg_source(name: str) -> str | None:
+    """The estimator an ``ocmg`` estimator starts from (``init`` by default); None for others."""
+    m = _OCMG.fullmatch(name)
+    return None if m is None else (m.group(2) or "init")
+
+
+def _ocmg_mode(name: str) -> str:
+    return _OCMG.fullmatch(name).group(1) or "fast"
+
+
+def get_estimator(name: str, *, model=None) -> Estimator:
+    """Resolve an estimator name (see the module docstring); ``model`` is used by the ``ocmg`` ones."""
+    m = _OCMG.fullmatch(name)
+    if m:
+        mode = m.group(1) or "fast"
+        source = get_estimator(m.group(2)) if m.group(2) else None
+        if source is not None and source.name.startswith("ocmg"):
+            raise ValueError(f"estimator {name!r}: the source of ocmg@ must not be ocmg itself")
+        what = source.description if source is not None else "the data-driven initialiser"
+        return Estimator(name, lambda p, s: _ocmg(p, s, mode=mode, source=source, model=model),
+                         f"ocmg_o3d network ({mode} mode) refining {what}")
     m = re.fullmatch(r"o3d-k(\d+)", name)
     if m:
         k = int(m.group(1))
@@ -65,17 +98,36 @@ def get_estimator(name: str) -> Estimator:
 
         return Estimator(name, lambda p, s: estimate_initial_normals(p, seed=s),
                          "ocmg_o3d data-driven PCA + MST initialiser")
-    raise ValueError(f"unknown estimator {name!r}; use o3d-k<K>, o3d-pca<K>-mst<M> or init")
+    raise ValueError(f"unknown estimator {name!r}; use o3d-k<K>, o3d-pca<K>-mst<M>, init, "
+                     "ocmg[-fast|-balanced|-accurate] or ocmg@<estimator>")
 
 
-def _run_shape(shape, estimators: Sequence[str], variants: Sequence[str], n_points: int, seed: int):
+def _run_shape(shape, estimators: Sequence[str], variants: Sequence[str], n_points: int, seed: int,
+               model=None, threads: int | None = None):
+    if threads:
+        import torch
+
+        torch.set_num_threads(threads)
     rows, angles = [], {}
-    ests = [get_estimator(e) for e in estimators]
+    ests = [get_estimator(e, model=model) for e in estimators]
     for sample in protocol.make_variants(shape, variants, n_points=n_points, seed=seed):
+        done = {}  # estimator -> (normals, seconds) of this cloud
         for est in ests:
-            t0 = time.perf_counter()
-            normals = est.fn(sample.points, seed)
-            dt = time.perf_counter() - t0
+            src = _ocmg_source(est.name)
+            if src in done:
+                # ocmg refining an estimator already run on this cloud: reuse its (deterministic) output
+                # and charge its time, so the row is timed end to end without computing it twice
+                from .refine import refine_normals_array
+
+                t0 = time.perf_counter()
+                normals = refine_normals_array(sample.points, init=done[src][0], model=model,
+                                               mode=_ocmg_mode(est.name), seed=seed)[0]
+                dt = time.perf_counter() - t0 + done[src][1]
+            else:
+                t0 = time.perf_counter()
+                normals = est.fn(sample.points, seed)
+                dt = time.perf_counter() - t0
+            done[est.name] = (normals, dt)
             sc, ang = metrics.score(normals, sample, return_angles=True)
             rows.append({"estimator": est.name, "shape": sample.shape, "variant": sample.variant,
                          "seconds": dt, "n_points": len(sample.points), **sc.as_dict()})
@@ -85,8 +137,12 @@ def _run_shape(shape, estimators: Sequence[str], variants: Sequence[str], n_poin
 
 
 def run_benchmark(shapes: Sequence, estimators: Sequence[str], *, variants: Sequence[str] = protocol.VARIANTS,
-                  n_points: int = 100_000, seed: int = 0, jobs: int = 1, progress: bool = True):
+                  n_points: int = 100_000, seed: int = 0, jobs: int = 1, progress: bool = True, model=None):
     """Run ``estimators`` over ``shapes`` x ``variants``.
+
+    With ``jobs > 1`` shapes run in that many processes, each with one torch
+    thread (timings are then per core). ``model``: weights path for the
+    ``ocmg`` estimators (default: the shipped model).
 
     Returns
     -------
@@ -99,12 +155,12 @@ def run_benchmark(shapes: Sequence, estimators: Sequence[str], *, variants: Sequ
     from tqdm import tqdm
 
     for e in estimators:
-        get_estimator(e)  # fail fast on a bad name
+        get_estimator(e, model=model)  # fail fast on a bad name
     rows, angles = [], {}
     bar = tqdm(total=len(shapes), desc="bench shapes", disable=not progress)
     if jobs <= 1:
         for s in shapes:
-            r, a = _run_shape(s, estimators, variants, n_points, seed)
+            r, a = _run_shape(s, estimators, variants, n_points, seed, model)
             rows += r
             angles.update(a)
             bar.update()
@@ -112,7 +168,8 @@ def run_benchmark(shapes: Sequence, estimators: Sequence[str], *, variants: Sequ
         import multiprocessing as mp
 
         with ProcessPoolExecutor(jobs, mp_context=mp.get_context("spawn")) as ex:
-            futs = [ex.submit(_run_shape, s, list(estimators), list(variants), n_points, seed) for s in shapes]
+            futs = [ex.submit(_run_shape, s, list(estimators), list(variants), n_points, seed,
+                              None if model is None else str(model), 1) for s in shapes]
             for f in futs:
                 r, a = f.result()
                 rows += r
@@ -153,6 +210,43 @@ def render_markdown(rows, estimators, variants=protocol.VARIANTS) -> str:
     est_names = {e: get_estimator(e).description for e in estimators}
     parts += ["", "Estimators: " + "; ".join(f"`{k}` = {v}" for k, v in est_names.items()) + "."]
     return "\n".join(parts)
+
+
+def _avg(rows, est, key, variants):
+    return float(np.mean([np.mean([r[key] for r in rows if r["estimator"] == est and r["variant"] == v])
+                          for v in variants]))
+
+
+def ratios_markdown(rows, estimators, baseline: str, variants=protocol.VARIANTS) -> str:
+    """Each estimator's 6-variant averages and seconds as ratios to ``baseline`` (same run)."""
+    out = [f"| Method | unoriented RMSE / {baseline} | oriented RMSE / {baseline} | seconds / {baseline} |",
+           "|---|---|---|---|"]
+    sec = {e: np.mean([r["seconds"] * 1e5 / r["n_points"] for r in rows if r["estimator"] == e]) for e in estimators}
+    for e in estimators:
+        out.append(f"| {e} | {_avg(rows, e, 'rmse_u', variants) / _avg(rows, baseline, 'rmse_u', variants):.3f} | "
+                   f"{_avg(rows, e, 'rmse_o', variants) / _avg(rows, baseline, 'rmse_o', variants):.3f} | "
+                   f"{sec[e] / sec[baseline]:.2f} |")
+    return "\n".join(out)
+
+
+def regressions(rows, estimator: str, reference: str, *, key: str = "rmse_o", tol: float = 1.0):
+    """``(shape, variant, estimator value, reference value)`` where ``estimator`` is worse by more than ``tol``."""
+    ref = {(r["shape"], r["variant"]): r[key] for r in rows if r["estimator"] == reference}
+    bad = [(r["shape"], r["variant"], r[key], ref[(r["shape"], r["variant"])]) for r in rows
+           if r["estimator"] == estimator and (r["shape"], r["variant"]) in ref
+           and r[key] > ref[(r["shape"], r["variant"])] + tol]
+    return sorted(bad, key=lambda t: t[3] - t[2])
+
+
+def regressions_markdown(rows, pairs, *, tol: float = 1.0) -> str:
+    """Lists, for each ``(estimator, reference)`` pair, the clouds made worse by more than ``tol`` degrees."""
+    out = []
+    for est, ref in pairs:
+        bad = regressions(rows, est, ref, tol=tol)
+        n = sum(1 for r in rows if r["estimator"] == est)
+        out.append(f"- `{est}` vs its start `{ref}`: {len(bad)} of {n} clouds worse by > {tol:g} deg oriented RMSE"
+                   + (": " + ", ".join(f"{s}/{v} {a:.2f} vs {b:.2f}" for s, v, a, b in bad) if bad else ""))
+    return "\n".join(out)
 
 
 def per_shape_markdown(rows, estimators, key: str = "rmse_o") -> str:

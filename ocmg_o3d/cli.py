@@ -1,4 +1,4 @@
-"""Command line: ``ocmg-o3d {demo,init,bench,train,gallery}``.
+"""Command line: ``ocmg-o3d {demo,init,refine,reconstruct,denoise,bench,train,gallery}``.
 
 Exit codes: 0 success, 1 failure while running, 2 bad arguments or input.
 Errors go to stderr as one line.
@@ -22,39 +22,104 @@ def _demo(a) -> int:
 
     from . import metrics, protocol
     from .initializer import initial_normals
+    from .refine import refine_normals
 
     out = Path(a.out)
     out.mkdir(parents=True, exist_ok=True)
     samples = list(protocol.make_variants(a.shape, ("clean", a.noise), n_points=a.points, seed=a.seed))
     print(f"shape {a.shape}, {a.points} points, noise '{a.noise}' "
           f"(sigma = {samples[-1].noise_std:.5f})", flush=True)
-    for s in tqdm(samples, desc="initial normals"):
+    for s in tqdm(samples, desc="clouds"):
         pcd = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(s.points))
         t0 = time.perf_counter()
-        res = initial_normals(pcd, seed=a.seed)
-        dt = time.perf_counter() - t0
-        n = np.asarray(res.normals)
-        sc = metrics.score(n, s, subset=False)
-        tqdm.write(f"  {s.variant:6s} {dt:6.2f} s  RMSE unoriented {sc.rmse_u:6.2f} deg, oriented "
-                   f"{sc.rmse_o:6.2f} deg, CND oriented {sc.cnd_o:6.2f} deg, "
-                   f"wrongly oriented {100 * (metrics.angle_errors(n, s.normals, oriented=True) > 90).mean():.2f} %")
-        ply = out / f"{s.shape}_{s.variant}_initial.ply"
+        init = initial_normals(pcd, seed=a.seed)
+        t1 = time.perf_counter()
+        res = refine_normals(pcd, init=np.asarray(init.normals), mode=a.mode, seed=a.seed)
+        t2 = time.perf_counter()
+        for label, cloud, dt in (("initialiser", init, t1 - t0), ("ocmg_o3d", res, t2 - t0)):
+            n = np.asarray(cloud.normals)
+            sc = metrics.score(n, s, subset=False)
+            wrong = 100 * (metrics.angle_errors(n, s.normals, oriented=True) > 90).mean()
+            tqdm.write(f"  {s.variant:6s} {label:11s} {dt:6.2f} s  RMSE unoriented {sc.rmse_u:6.2f} deg, "
+                       f"oriented {sc.rmse_o:6.2f} deg, CND oriented {sc.cnd_o:6.2f} deg, "
+                       f"wrongly oriented {wrong:.2f} %")
+        ply = out / f"{s.shape}_{s.variant}_ocmg.ply"
         o3d.io.write_point_cloud(str(ply), res, write_ascii=False)
-        tqdm.write(f"         wrote {ply}")
+        tqdm.write(f"         wrote {ply} (seconds of ocmg_o3d include the initialiser)")
     return 0
 
 
 def _init(a) -> int:
-    import open3d as o3d
-
-    from ._o3d import read_cloud
+    from .cloud_io import read_cloud, write_cloud
     from .initializer import initial_normals
 
     pcd = read_cloud(a.input)
     res = initial_normals(pcd, k=a.k, seed=a.seed)
-    if not o3d.io.write_point_cloud(str(a.output), res, write_ascii=False):
+    write_cloud(a.output, res)
+    print(f"wrote {a.output} ({len(res.point.positions)} points)")
+    return 0
+
+
+def _refine(a) -> int:
+    import open3d as o3d
+
+    from .cloud_io import read_cloud, write_cloud
+    from .refine import refine_normals
+
+    pcd = read_cloud(a.input)
+    init = "cloud" if a.init == "cloud" else None
+    t0 = time.perf_counter()
+    res, conf = refine_normals(pcd, init=init, model=a.model, mode=a.mode, seed=a.seed, return_confidence=True,
+                               progress=True)
+    dt = time.perf_counter() - t0
+    if a.save_confidence:
+        res.point["ocmg_confidence"] = o3d.core.Tensor(conf.astype(np.float32)[:, None])
+    write_cloud(a.output, res)
+    print(f"wrote {a.output} ({len(res.point.positions)} points, {dt:.1f} s); orientation confidence: "
+          f"median {np.median(conf):.2f}, {100 * (conf < 0.5).mean():.1f} % below 0.5")
+    return 0
+
+
+def _normals_for(a, pcd):
+    """The cloud with the normals asked for by ``--normals`` (ocmg, initial or given)."""
+    from ._o3d import cloud_normals
+    from .initializer import initial_normals
+    from .refine import refine_normals
+
+    if a.normals == "given":
+        if cloud_normals(pcd) is None:
+            raise ValueError(f"{a.input} has no normals; use --normals ocmg or initial")
+        return pcd
+    if a.normals == "initial":
+        return initial_normals(pcd, seed=a.seed)
+    return refine_normals(pcd, model=a.model, seed=a.seed, progress=True)
+
+
+def _reconstruct(a) -> int:
+    import open3d as o3d
+
+    from .cloud_io import read_cloud
+    from .reconstruction import reconstruct
+
+    pcd = _normals_for(a, read_cloud(a.input))
+    mesh = reconstruct(pcd, depth=a.depth, backend=a.backend, trim=a.trim)
+    Path(a.output).parent.mkdir(parents=True, exist_ok=True)
+    if not o3d.io.write_triangle_mesh(str(a.output), mesh):
         raise OSError(f"could not write {a.output}")
-    print(f"wrote {a.output} ({len(res.points)} points)")
+    print(f"wrote {a.output}: {len(mesh.vertices)} vertices, {len(mesh.triangles)} triangles")
+    return 0
+
+
+def _denoise(a) -> int:
+    from .cloud_io import read_cloud, write_cloud
+    from .denoising import denoise
+
+    pcd = _normals_for(a, read_cloud(a.input))
+    res = denoise(pcd, iterations=a.iterations, k=a.k, seed=a.seed)
+    if a.renormal:
+        res = _normals_for(argparse.Namespace(**{**vars(a), "normals": a.renormal}), res)
+    write_cloud(a.output, res)
+    print(f"wrote {a.output} ({len(res.point.positions)} points, {a.iterations} iterations, k={a.k})")
     return 0
 
 
@@ -67,11 +132,18 @@ def _bench(a) -> int:
     ests = a.estimators.split(",")
     variants = a.variants.split(",")
     rows, angles = bench.run_benchmark(shapes, ests, variants=variants, n_points=a.points, seed=a.seed,
-                                       jobs=a.jobs)
+                                       jobs=a.jobs, model=a.model)
     out = Path(a.out)
     out.mkdir(parents=True, exist_ok=True)
     bench.save_results(rows, out / "results.json")
     md = bench.render_markdown(rows, ests, variants)
+    if a.baseline:
+        md += "\n\nRatios to the baseline (6-variant averages; seconds per 100K):\n\n"
+        md += bench.ratios_markdown(rows, ests, a.baseline, variants)
+    pairs = [(e, e.split("@", 1)[1] if "@" in e else "init") for e in ests if e.startswith("ocmg")]
+    pairs = [(e, r) for e, r in pairs if r in ests]
+    if pairs:
+        md += "\n\nClouds the refinement made worse:\n\n" + bench.regressions_markdown(rows, pairs)
     md += "\n\nPer-shape oriented RMSE (mean over variants):\n\n" + bench.per_shape_markdown(rows, ests)
     (out / "bench.md").write_text(md + "\n")
     bench.plot_pgp(angles, ests, out / "pgp.png")
@@ -90,7 +162,7 @@ def _train(a) -> int:
         names_all = None
         val_names = a.val_names.split(",") if a.val_names else []
     else:
-        names_all = [s.name for s in protocol.list_shapes(a.data)]
+        names_all = [s.name for s in protocol.list_shapes(a.data, names=a.names.split(",") if a.names else None)]
         if a.val_names:
             val_names = a.val_names.split(",")
         else:  # hold apart every 8th shape (by name) for validation
@@ -114,7 +186,7 @@ def _gallery(a) -> int:
     from .gallery import render_gallery
 
     for p in render_gallery(a.out, shapes=tuple(a.shapes.split(",")), noise=a.noise, n_points=a.points,
-                            seed=a.seed):
+                            seed=a.seed, model=a.model):
         print(f"wrote {p}")
     return 0
 
@@ -124,11 +196,13 @@ def _parser() -> argparse.ArgumentParser:
 
     p = argparse.ArgumentParser(prog="ocmg-o3d", description="Oriented normals for Open3D point clouds.")
     sub = p.add_subparsers(dest="cmd", required=True)
-    d = sub.add_parser("demo", help="initial normals on a built-in noisy shape, scored against the truth")
+    d = sub.add_parser("demo", help="initialiser and refined normals on a built-in noisy shape, scored "
+                                    "against the truth")
     d.add_argument("--shape", default="cube_analytic_smooth")
     d.add_argument("--noise", default="med", choices=["low", "med", "high"])
     d.add_argument("--points", type=int, default=100_000)
     d.add_argument("--seed", type=int, default=0)
+    d.add_argument("--mode", default="fast", choices=["fast", "balanced", "accurate"])
     d.add_argument("--out", default="out/demo")
     d.set_defaults(func=_demo)
     i = sub.add_parser("init", help="write a cloud with data-driven PCA+MST normals")
@@ -137,6 +211,38 @@ def _parser() -> argparse.ArgumentParser:
     i.add_argument("--k", type=int, default=None, help="PCA neighbours (default: from the data)")
     i.add_argument("--seed", type=int, default=0)
     i.set_defaults(func=_init)
+    r = sub.add_parser("refine", help="write a cloud with OCMG-Net refined oriented normals")
+    r.add_argument("input")
+    r.add_argument("output")
+    r.add_argument("--init", default="initial", choices=["initial", "cloud"],
+                   help="start from the built-in initialiser or from the normals stored in the input")
+    r.add_argument("--mode", default="fast", choices=["fast", "balanced", "accurate"])
+    r.add_argument("--model", default=None, help="weights file (default: the shipped model)")
+    r.add_argument("--seed", type=int, default=0)
+    r.add_argument("--save-confidence", action="store_true",
+                   help="also store the per-point orientation confidence as attribute ocmg_confidence")
+    r.set_defaults(func=_refine)
+    rc = sub.add_parser("reconstruct", help="Poisson surface of a cloud (normals from ocmg by default)")
+    rc.add_argument("input")
+    rc.add_argument("output", help="mesh file (.ply, .obj, .off, .stl, ...)")
+    rc.add_argument("--normals", default="ocmg", choices=["ocmg", "initial", "given"])
+    rc.add_argument("--model", default=None)
+    rc.add_argument("--backend", default="open3d", choices=["open3d", "pymeshlab"])
+    rc.add_argument("--depth", type=int, default=8)
+    rc.add_argument("--trim", type=float, default=0.0, help="drop this fraction of lowest-density vertices")
+    rc.add_argument("--seed", type=int, default=0)
+    rc.set_defaults(func=_reconstruct)
+    dn = sub.add_parser("denoise", help="normal-guided denoising (Lu et al. 2020)")
+    dn.add_argument("input")
+    dn.add_argument("output")
+    dn.add_argument("--normals", default="ocmg", choices=["ocmg", "initial", "given"])
+    dn.add_argument("--model", default=None)
+    dn.add_argument("--iterations", type=int, default=15)
+    dn.add_argument("--k", type=int, default=15)
+    dn.add_argument("--renormal", default=None, choices=["ocmg", "initial"],
+                    help="estimate normals again on the denoised points")
+    dn.add_argument("--seed", type=int, default=0)
+    dn.set_defaults(func=_denoise)
     b = sub.add_parser("bench", help="benchmark estimators on the protocol")
     b.add_argument("--shapes", default="test", help="train | test | analytic | FOLDER[:split]")
     b.add_argument("--names", default="", help="comma-separated subset of shape names")
@@ -145,12 +251,14 @@ def _parser() -> argparse.ArgumentParser:
     b.add_argument("--variants", default=",".join(VARIANTS))
     b.add_argument("--points", type=int, default=100_000)
     b.add_argument("--seed", type=int, default=0)
-    b.add_argument("--jobs", type=int, default=1)
+    b.add_argument("--jobs", type=int, default=1, help="worker processes (each then uses one torch thread)")
+    b.add_argument("--model", default=None, help="weights for the ocmg estimators (default: shipped)")
+    b.add_argument("--baseline", default="", help="estimator the others are given as ratios to")
     b.add_argument("--out", default="out/bench")
     b.set_defaults(func=_bench)
     t = sub.add_parser("train", help="train OCMG-Net (resumable)")
     t.add_argument("--data", default="train", help="train | analytic | FOLDER[:split] | pcpnet:FOLDER:LIST")
-    t.add_argument("--config", default="cpu", choices=["cpu", "paper"])
+    t.add_argument("--config", default="cpu-p2p-res", choices=["cpu-p2p-res", "cpu-p2p", "cpu", "paper"])
     t.add_argument("--out", default="runs/cpu")
     t.add_argument("--steps", type=int, default=20_000)
     t.add_argument("--batch-size", type=int, default=64)
@@ -158,6 +266,7 @@ def _parser() -> argparse.ArgumentParser:
     t.add_argument("--seed", type=int, default=0)
     t.add_argument("--variants", default=",".join(VARIANTS))
     t.add_argument("--points", type=int, default=100_000)
+    t.add_argument("--names", default="", help="comma-separated subset of the shapes (default: all)")
     t.add_argument("--val-names", default="", help="held-apart shapes (default: every 8th by name)")
     t.add_argument("--val-every", type=int, default=1000)
     t.add_argument("--checkpoint-minutes", type=float, default=5.0)
@@ -170,8 +279,9 @@ def _parser() -> argparse.ArgumentParser:
     g.add_argument("--out", default="gallery")
     g.add_argument("--shapes", default="cube_analytic_smooth,torus_analytic")
     g.add_argument("--noise", default="high", choices=["low", "med", "high"])
-    g.add_argument("--points", type=int, default=30_000)
+    g.add_argument("--points", type=int, default=100_000)
     g.add_argument("--seed", type=int, default=0)
+    g.add_argument("--model", default=None, help="weights for the refined normals (default: shipped)")
     g.set_defaults(func=_gallery)
     return p
 

@@ -98,12 +98,14 @@ def _panel(images, titles, path, suptitle: str) -> None:
 
 
 def render_gallery(out_dir, *, shapes=("cube_analytic_smooth", "torus_analytic"), noise: str = "high",
-                   n_points: int = 30_000, seed: int = 0, progress: bool = True) -> list[Path]:
+                   n_points: int = 100_000, seed: int = 0, model=None, progress: bool = True) -> list[Path]:
     """Render the gallery into ``out_dir``; returns the written PNG paths.
 
-    Pictures: clouds coloured by their initial normals; CND error heat maps
-    (Open3D PCA+MST k=30 vs the ocmg_o3d initialiser) on the ``noise``
-    variant; Poisson meshes from each normal source; denoising before/after.
+    Pictures: clouds coloured by their normals; CND error heat maps
+    (Open3D PCA+MST k=30, the ocmg_o3d initialiser, the refined normals of
+    the shipped model or ``model``) on the ``noise`` variant; Poisson meshes
+    from each normal source; denoising before/after with the initialiser's
+    and the refined normals.
     """
     from tqdm import tqdm
 
@@ -114,7 +116,8 @@ def render_gallery(out_dir, *, shapes=("cube_analytic_smooth", "torus_analytic")
 
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
-    sources = {"Open3D PCA+MST k=30": get_estimator("o3d-k30"), "ocmg_o3d initialiser": get_estimator("init")}
+    sources = {"Open3D PCA+MST k=30": get_estimator("o3d-k30"), "ocmg_o3d initialiser": get_estimator("init"),
+               "ocmg_o3d refined": get_estimator("ocmg", model=model)}
     # compute everything before the renderer exists: Open3D's Poisson was seen to hang
     # when run while an OffscreenRenderer is alive in the same process
     jobs = []
@@ -127,7 +130,7 @@ def render_gallery(out_dir, *, shapes=("cube_analytic_smooth", "torus_analytic")
             flip = metrics.needs_global_flip(n, cnd)
             errors[k] = metrics.angle_errors(-n if flip else n, cnd, oriented=True)
         meshes = {k: reconstruct(s.points, normals=n, depth=7) for k, n in normals.items()}
-        denoised = denoise_points(s.points, normals["ocmg_o3d initialiser"])
+        denoised = {k: denoise_points(s.points, normals[k]) for k in ("ocmg_o3d initialiser", "ocmg_o3d refined")}
         jobs.append((name, s, normals, errors, meshes, denoised))
     r = Renderer()
     written = []
@@ -147,9 +150,10 @@ def render_gallery(out_dir, *, shapes=("cube_analytic_smooth", "torus_analytic")
         _panel([r.mesh(m) for m in meshes.values()], [f"Poisson from {k}" for k in meshes], path,
                f"{name}, {noise} noise: Poisson surfaces (depth 7)")
         written.append(path)
-        col = normal_colors(normals["ocmg_o3d initialiser"])
+        col = normal_colors(normals["ocmg_o3d refined"])
         path = out / f"{name}_{noise}_denoise.png"
-        _panel([r.cloud(s.points, col), r.cloud(denoised, col)], ["noisy input", "denoised (initialiser normals)"],
+        _panel([r.cloud(s.points, col)] + [r.cloud(d, col) for d in denoised.values()],
+               ["noisy input"] + [f"denoised ({k} normals)" for k in denoised],
                path, f"{name}, {noise} noise: normal-guided denoising (15 neighbours, 15 iterations)")
         written.append(path)
     return written

@@ -9,6 +9,9 @@ merges it with the patch feature through residual blocks.
 *Orientation Sign Refinement*: ``F_n^+ = F_n * sgn_MST`` and ``F_n^- = -F_n^+``
 (augmentation in feature space); two heads ``phi+`` / ``phi-`` score
 ``[F_n^+-, F_P, F_D]``; the output sign is ``sgn(phi+ - phi-)``.
+*Point normals* (this project's patch-to-patch extension): each kept point's
+fused feature, concatenated with ``F_n``, goes through a small MLP and a
+bias-free linear map to its own unoriented normal.
 """
 
 from __future__ import annotations
@@ -19,7 +22,11 @@ from torch import nn
 from ._nn import ResBlock1d, knn, mlp1d, mlp_fc
 from .local_features import LocalFeatureExtraction
 
-__all__ = ["PositionFeatureFusion", "WeightedNormalPrediction", "SignRefinement"]
+__all__ = ["PositionFeatureFusion", "WeightedNormalPrediction", "SignRefinement", "PointNormalHead",
+           "RESIDUAL_GAIN"]
+
+#: Starting gain of the initial normal in residual heads (``n = normalize(W F + g n_init)``).
+RESIDUAL_GAIN = 3.0
 
 
 class PositionFeatureFusion(nn.Module):
@@ -53,9 +60,11 @@ class WeightedNormalPrediction(nn.Module):
         w = 0.01 + torch.sigmoid(self.phi9(f))
         return w.squeeze(1), self.phi10(f * w).amax(dim=2)
 
-    def normal(self, F_n: torch.Tensor) -> torch.Tensor:
-        """Unit normal from the normal feature; odd in ``F_n``."""
+    def normal(self, F_n: torch.Tensor, residual: torch.Tensor | None = None) -> torch.Tensor:
+        """Unit normal from the normal feature (odd in ``F_n``), plus ``residual (B, 3)`` before normalising."""
         n = self.linear(F_n)
+        if residual is not None:
+            n = n + residual
         return n / n.norm(dim=1, keepdim=True).clamp_min(1e-12)
 
 
@@ -73,3 +82,20 @@ class SignRefinement(nn.Module):
         f_neg = -f_pos
         return (self.pos(torch.cat([f_pos, F_P, F_D], dim=1)).squeeze(1),
                 self.neg(torch.cat([f_neg, F_P, F_D], dim=1)).squeeze(1))
+
+
+class PointNormalHead(nn.Module):
+    """``(f' (B, C, M), F_n (B, C))`` -> unit normals ``(B, 3, M)`` of the kept points (sign arbitrary)."""
+
+    def __init__(self, channels: int):
+        super().__init__()
+        self.mlp = mlp1d((2 * channels, channels, channels))
+        self.linear = nn.Conv1d(channels, 3, 1, bias=False)
+
+    def forward(self, f: torch.Tensor, F_n: torch.Tensor, residual: torch.Tensor | None = None) -> torch.Tensor:
+        """``residual (B, 3, M)`` (scaled initial normals) is added before normalising."""
+        x = torch.cat([f, F_n.unsqueeze(-1).expand_as(f)], dim=1)
+        n = self.linear(self.mlp(x))
+        if residual is not None:
+            n = n + residual
+        return n / n.norm(dim=1, keepdim=True).clamp_min(1e-12)

@@ -100,6 +100,13 @@ class HierarchicalFusion(nn.Module):
             out.append(n)
         return out
 
+    @staticmethod
+    def kept(n: int, ratios) -> int:
+        """Points left after layers with keep ratios ``ratios`` (without building a model)."""
+        for r in ratios:
+            n = max(1, int(round(n * float(r))))
+        return n
+
     def forward(self, p: torch.Tensor, f: torch.Tensor):
         g, G, globals_ = None, None, []
         for layer, n_next in zip(self.layers, self.sizes(p.shape[-1])):

@@ -10,7 +10,10 @@ patch frame), ``n_u`` the unoriented prediction, ``R`` the QSTN rotation:
 - ``L4 = BCE(phi+, [sgn_MST n_u . t > 0]) + BCE(phi-, [-sgn_MST n_u . t > 0])``;
 - ``L5 = exp(-(sigmoid(phi+) - sigmoid(phi-))^2)`` (contrastive).
 
-Total ``0.1 L1 + 0.5 L2 + 1 L3 + 0.1 L4 + 0.1 L5`` (batch means).
+Total ``0.1 L1 + 0.5 L2 + 1 L3 + 0.1 L4 + 0.1 L5`` (batch means). With the
+patch-to-patch head (:class:`ocmg_o3d.heads.PointNormalHead`) a sixth term
+``L6 = mean_i |t_i x n_i|`` over the kept points is added with weight
+:data:`POINT_WEIGHT`.
 """
 
 from __future__ import annotations
@@ -18,16 +21,23 @@ from __future__ import annotations
 import torch
 import torch.nn.functional as F
 
-__all__ = ["WEIGHTS", "sine_loss", "qstn_z_loss", "weight_targets", "weight_loss", "sign_loss",
+__all__ = ["WEIGHTS", "POINT_WEIGHT", "sine_loss", "point_sine_loss", "qstn_z_loss", "weight_targets", "weight_loss", "sign_loss",
            "contrastive_loss", "total_loss"]
 
 #: Paper weights of L1..L5.
 WEIGHTS = (0.1, 0.5, 1.0, 0.1, 0.1)
+#: Weight of L6 (per-point sine loss of the patch-to-patch head); not from the paper.
+POINT_WEIGHT = 0.2
 
 
 def sine_loss(n: torch.Tensor, t: torch.Tensor) -> torch.Tensor:
     """L1: mean ``|t x n|`` over the batch (``(B, 3)`` each)."""
     return torch.linalg.cross(t, n, dim=1).norm(dim=1).mean()
+
+
+def point_sine_loss(n: torch.Tensor, t: torch.Tensor) -> torch.Tensor:
+    """L6: mean ``|t_i x n_i|`` over ``(B, M, 3)`` predictions and targets (sign-free)."""
+    return torch.linalg.cross(t, n, dim=2).norm(dim=2).mean()
 
 
 def qstn_z_loss(rotation: torch.Tensor, t: torch.Tensor) -> torch.Tensor:
@@ -65,7 +75,7 @@ def contrastive_loss(logit_pos, logit_neg) -> torch.Tensor:
 
 
 def total_loss(out: dict, target: torch.Tensor, kept_points: torch.Tensor,
-               weights=WEIGHTS) -> tuple[torch.Tensor, dict]:
+               weights=WEIGHTS, point_target: torch.Tensor | None = None) -> tuple[torch.Tensor, dict]:
     """Weighted sum of L1..L5 and the terms (floats) for logging.
 
     Parameters
@@ -76,6 +86,8 @@ def total_loss(out: dict, target: torch.Tensor, kept_points: torch.Tensor,
         Target normals in the patch frame.
     kept_points : Tensor (B, M, 3)
         The first ``M`` patch points (those the weights are predicted for).
+    point_target : Tensor (B, M, 3), optional
+        Their targets; required when ``out`` has ``point_normals`` (adds L6).
     """
     l1 = sine_loss(out["normal_u"], target)
     l2 = qstn_z_loss(out["rotation"], target)
@@ -85,4 +97,10 @@ def total_loss(out: dict, target: torch.Tensor, kept_points: torch.Tensor,
     l5 = contrastive_loss(out["logit_pos"], out["logit_neg"])
     terms = (l1, l2, l3, l4, l5)
     total = sum(w * t for w, t in zip(weights, terms))
+    if "point_normals" in out:
+        if point_target is None:
+            raise ValueError("the network predicts point normals; total_loss needs point_target")
+        l6 = point_sine_loss(out["point_normals"], point_target)
+        total = total + POINT_WEIGHT * l6
+        terms = (*terms, l6)
     return total, {f"L{i + 1}": float(t.detach()) for i, t in enumerate(terms)}

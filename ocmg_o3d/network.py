@@ -10,18 +10,19 @@ The network rotates them by its QSTN, predicts the unoriented normal
 
 from __future__ import annotations
 
-from dataclasses import asdict, dataclass, fields
+from dataclasses import asdict, dataclass, fields, replace
 
 import torch
 from torch import nn
 
 from ._nn import mlp1d, mlp_fc
-from .heads import PositionFeatureFusion, SignRefinement, WeightedNormalPrediction
+from .heads import (RESIDUAL_GAIN, PointNormalHead, PositionFeatureFusion, SignRefinement,
+                    WeightedNormalPrediction)
 from .hierarchy import HierarchicalFusion
 from .local_features import LocalFeatureExtraction, MultiScaleLocalFeatures
 from .qstn import QSTN
 
-__all__ = ["OCMGConfig", "PAPER", "CPU", "OCMGNet", "config_from_dict", "count_parameters"]
+__all__ = ["OCMGConfig", "PAPER", "CPU", "CPU_P2P", "CPU_P2P_RES", "CONFIGS", "OCMGNet", "config_from_dict", "count_parameters"]
 
 
 @dataclass(frozen=True)
@@ -29,6 +30,13 @@ class OCMGConfig:
     """Every size of the network; stored with each checkpoint and weights file.
 
     The defaults are the paper configuration (DESIGN.md section 2).
+    ``patch_to_patch`` adds a per-point normal head on the points kept by the
+    hierarchy (the ``M`` nearest to the query), so one forward pass predicts
+    ``M`` unoriented normals (see :mod:`ocmg_o3d.refine`).
+    ``init_residual`` makes both normal heads residual to the initial normals:
+    ``n = normalize(W F + g * n_init)`` with a learned gain ``g`` (started at
+    :data:`ocmg_o3d.heads.RESIDUAL_GAIN`), so an untrained network returns the
+    initial normals and training learns corrections.
     """
 
     name: str = "paper"
@@ -54,6 +62,8 @@ class OCMGConfig:
     pff_width: int = 128
     pff_blocks: int = 3
     head_hidden: tuple = (512, 128)
+    patch_to_patch: bool = False
+    init_residual: bool = False
 
     def to_dict(self) -> dict:
         return {k: list(v) if isinstance(v, tuple) else v for k, v in asdict(self).items()}
@@ -71,7 +81,7 @@ def config_from_dict(d: dict) -> OCMGConfig:
 #: The paper's configuration (N_P = 700, N_D = 1200).
 PAPER = OCMGConfig()
 
-#: The CPU configuration: same modules, sized for a 2-core CPU.
+#: The CPU configuration: same modules, sized for a 2-core CPU, one normal per query.
 CPU = OCMGConfig(
     name="cpu", n_patch=128, n_sample=256, qstn_widths=(32, 64, 256), qstn_fc=(128, 64),
     lfe_scales=(8, 16), lfe_width=16, lfe_growth=8, lfe_blocks=3, channels=(64, 128),
@@ -79,6 +89,16 @@ CPU = OCMGConfig(
     sample_channels=64, sample_ratios=(0.5, 0.5, 1.0), sample_hier_k=(8, 8, 8), code_points=16,
     pff_k=8, pff_pos_channels=32, pff_width=64, pff_blocks=2, head_hidden=(128, 64),
 )
+
+#: The shipped configuration: CPU sizes, a smaller global draw (N_D = 128) and the
+#: patch-to-patch head (each forward pass predicts the normals of the 32 kept points).
+CPU_P2P = replace(CPU, name="cpu-p2p", n_sample=128, patch_to_patch=True)
+
+#: As :data:`CPU_P2P`, with both normal heads residual to the initial normals.
+CPU_P2P_RES = replace(CPU_P2P, name="cpu-p2p-res", init_residual=True)
+
+#: Configurations by name (``ocmg-o3d train --config``).
+CONFIGS = {c.name: c for c in (PAPER, CPU, CPU_P2P, CPU_P2P_RES)}
 
 
 def count_parameters(model: nn.Module) -> int:
@@ -110,12 +130,25 @@ class OCMGNet(nn.Module):
                                          n_blocks=c.pff_blocks)
         self.wnp = WeightedNormalPrediction(c.pff_width)
         self.sign = SignRefinement(c.pff_width, c.global_channels, c.global_channels, c.head_hidden)
+        self.point_head = PointNormalHead(c.pff_width) if c.patch_to_patch else None
+        self.residual_gain = nn.Parameter(torch.tensor(RESIDUAL_GAIN)) if c.init_residual else None
+        if c.init_residual:  # start close to the initial normals: small learned part
+            with torch.no_grad():
+                self.wnp.linear.weight.mul_(0.1)
+                if self.point_head is not None:
+                    self.point_head.linear.weight.mul_(0.1)
+
+    def n_point_init(self) -> int:
+        """How many per-point initial normals ``forward`` needs (``M`` for residual patch-to-patch, else 0)."""
+        c = self.config
+        return self.n_kept() if c.patch_to_patch and c.init_residual else 0
 
     def n_kept(self) -> int:
         """Points of the patch left after the hierarchy (where weights are predicted)."""
         return self.hier.sizes(self.config.n_patch)[-1]
 
-    def forward(self, patch: torch.Tensor, sample: torch.Tensor, n_init: torch.Tensor) -> dict:
+    def forward(self, patch: torch.Tensor, sample: torch.Tensor, n_init: torch.Tensor,
+                point_init: torch.Tensor | None = None) -> dict:
         """
         Parameters
         ----------
@@ -125,6 +158,9 @@ class OCMGNet(nn.Module):
             Global subsample in the same frame and scale.
         n_init : Tensor, shape (B, 3)
             Initial oriented normal in the same frame.
+        point_init : Tensor, shape (B, M, 3), optional
+            Initial normals of the ``M`` kept points (same frame); needed by
+            ``patch_to_patch`` models with ``init_residual``.
 
         Returns
         -------
@@ -132,7 +168,9 @@ class OCMGNet(nn.Module):
             ``normal_u (B,3)`` unoriented normal (patch frame), ``sgn_mst (B,)``
             its sign agreeing with ``n_init``, ``logit_pos`` / ``logit_neg (B,)``,
             ``sign (B,)`` final sign relative to ``sgn_mst``, ``normal (B,3)``
-            the oriented normal, ``weights (B, M)``, ``rotation (B,3,3)`` (QSTN).
+            the oriented normal, ``weights (B, M)``, ``rotation (B,3,3)`` (QSTN);
+            with ``patch_to_patch`` also ``point_normals (B, M, 3)``, unoriented
+            unit normals of the ``M`` kept points (patch frame, arbitrary sign).
         """
         p = patch.transpose(1, 2)
         d = sample.transpose(1, 2)
@@ -145,11 +183,23 @@ class OCMGNet(nn.Module):
         fd = self.sample_proj(self.sample_local(dr, dr))
         _, _, g_d = self.sample_hier(dr, fd)
         F_D = self.phi12(torch.cat(g_d, dim=1))
-        weights, F_n = self.wnp(self.pff(p_last, f_last))
-        n_rot = self.wnp.normal(F_n)
+        h = self.pff(p_last, f_last)
+        weights, F_n = self.wnp(h)
+        if self.residual_gain is None:
+            n_rot = self.wnp.normal(F_n)
+        else:
+            n_rot = self.wnp.normal(F_n, residual=self.residual_gain * torch.bmm(Rt, n_init.unsqueeze(-1)).squeeze(-1))
         n_u = torch.bmm(R, n_rot.unsqueeze(-1)).squeeze(-1)
         sgn = torch.where((n_u * n_init).sum(dim=1) >= 0, 1.0, -1.0).detach()
         lp, ln = self.sign(F_n, sgn, F_P, F_D)
         s = torch.where(lp >= ln, 1.0, -1.0)
-        return {"normal_u": n_u, "sgn_mst": sgn, "logit_pos": lp, "logit_neg": ln, "sign": s,
-                "normal": n_u * (sgn * s).unsqueeze(1), "weights": weights, "rotation": R}
+        out = {"normal_u": n_u, "sgn_mst": sgn, "logit_pos": lp, "logit_neg": ln, "sign": s,
+               "normal": n_u * (sgn * s).unsqueeze(1), "weights": weights, "rotation": R}
+        if self.point_head is not None:
+            res = None
+            if self.residual_gain is not None:
+                if point_init is None:
+                    raise ValueError("this model is residual to the initial normals: pass point_init (B, M, 3)")
+                res = self.residual_gain * torch.bmm(Rt, point_init.transpose(1, 2))
+            out["point_normals"] = torch.bmm(R, self.point_head(h, F_n, residual=res)).transpose(1, 2)
+        return out

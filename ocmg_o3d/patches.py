@@ -115,7 +115,8 @@ def _draw_sample(cloud: PreparedCloud, q: np.ndarray, n_sample: int, rng: np.ran
 
 
 def build_batch(cloud: PreparedCloud, query: np.ndarray, n_patch: int, n_sample: int, *,
-                rng: np.random.Generator, augment: bool = False, with_target: bool = False) -> dict:
+                rng: np.random.Generator, augment: bool = False, with_target: bool = False,
+                n_point_targets: int = 0, n_point_init: int = 0) -> dict:
     """Network inputs for the queries ``query`` (int array ``(B,)``).
 
     Returns
@@ -125,7 +126,12 @@ def build_batch(cloud: PreparedCloud, query: np.ndarray, n_patch: int, n_sample:
         ``init (B, 3) float32`` (all in the PCA frame), ``frame (B, 3, 3)
         float64`` (columns: frame axes in cloud coordinates; a frame vector
         ``v`` maps back as ``frame @ v``), ``radius (B,)``, and with
-        ``with_target``: ``target (B, 3) float32`` and ``reflected (B,) bool``.
+        ``with_target``: ``target (B, 3) float32`` and ``reflected (B,) bool``,
+        and with ``n_point_targets = M > 0`` also ``point_target (B, M, 3)
+        float32``, the targets of the first ``M`` patch points. With
+        ``n_point_init = M > 0``: ``point_init (B, M, 3) float32``, their
+        initial normals (not reflected, like ``init``). Always
+        ``index (B, N_P) int64``: the cloud index of each patch point.
     """
     q = np.asarray(query, dtype=np.int64)
     n = len(cloud.points)
@@ -148,7 +154,10 @@ def build_batch(cloud: PreparedCloud, query: np.ndarray, n_patch: int, n_sample:
         "init": np.einsum("bi,bij->bj", cloud.init[q], frame),
         "frame": frame,
         "radius": radius,
+        "index": nb,
     }
+    if n_point_init:
+        out["point_init"] = np.einsum("bki,bij->bkj", cloud.init[nb[:, :n_point_init]], frame)
     if with_target:
         if cloud.target is None:
             raise ValueError(f"cloud {cloud.name!r} has no target normals")
@@ -160,7 +169,11 @@ def build_batch(cloud: PreparedCloud, query: np.ndarray, n_patch: int, n_sample:
         t[:, 2] *= sgn
         out["target"] = t
         out["reflected"] = refl
-    for key in ("patch", "sample", "init", "target"):
+        if n_point_targets:
+            pt = np.einsum("bki,bij->bkj", cloud.target[nb[:, :n_point_targets]], frame)
+            pt[:, :, 2] *= sgn[:, None]
+            out["point_target"] = pt
+    for key in ("patch", "sample", "init", "target", "point_target", "point_init"):
         if key in out:
             out[key] = out[key].astype(np.float32)
     return out

@@ -8,11 +8,20 @@ import numpy as np
 
 from ._validation import as_normals, as_points, check_spans_plane
 
-__all__ = ["refine_normals", "refine_normals_array", "NoModelError"]
+__all__ = ["refine_normals", "refine_normals_array", "select_queries", "MODES", "NoModelError"]
 
 
 class NoModelError(RuntimeError):
     """Raised when no trained model is available and none was given."""
+
+
+#: File name of the shipped weights inside the package's ``weights`` folder.
+SHIPPED_WEIGHTS = "ocmg_cpu.safetensors"
+
+
+def shipped_weights_path() -> Path:
+    """Path of the weights that ship with the package (may be missing in a source checkout)."""
+    return Path(__file__).resolve().parent / "weights" / SHIPPED_WEIGHTS
 
 
 def _resolve_model(model):
@@ -20,10 +29,12 @@ def _resolve_model(model):
     from .network import OCMGNet
 
     if model is None:
-        raise NoModelError(
-            "refine_normals needs a trained model: pass model=<OCMGNet> or model=<path to .safetensors>. "
-            "No trained weights ship with this version yet; use ocmg_o3d.initial_normals for the "
-            "PCA+MST initialisation alone.")
+        path = shipped_weights_path()
+        if not path.is_file():
+            raise NoModelError(
+                f"no shipped weights at {path}; pass model=<OCMGNet> or model=<path to .safetensors>, "
+                "or use ocmg_o3d.initial_normals for the PCA+MST initialisation alone.")
+        return load_weights(path)
     if isinstance(model, (str, Path)):
         return load_weights(model)
     if isinstance(model, OCMGNet):
@@ -31,8 +42,55 @@ def _resolve_model(model):
     raise TypeError(f"model must be an OCMGNet or a path to a weights file; got {type(model).__name__}")
 
 
-def refine_normals_array(points, *, init=None, model=None, batch_size: int = 256, seed: int = 0,
-                         progress: bool = False):
+#: Inference modes of a patch-to-patch model: the neighbourhood size (in kept points, ``M``) that
+#: query selection keeps free around each query; ``None``: every point is a query.
+MODES = {"fast": 1.0, "balanced": 0.5, "accurate": None}
+
+
+def select_queries(points: np.ndarray, k: int, *, seed: int = 0, tree=None) -> np.ndarray:
+    """Query points whose ``k``-nearest-neighbour sets cover the cloud.
+
+    Rounds of a randomised maximal independent set: an uncovered point is
+    chosen when its random priority is the highest among the uncovered points
+    of its ``k`` nearest neighbours; its ``k`` neighbours become covered.
+    Every point ends up either a query or among the ``k`` nearest points of
+    one; neighbouring queries are about one ``k``-neighbourhood radius apart.
+
+    Parameters
+    ----------
+    points : ndarray (N, 3) float64
+    k : int
+        Neighbourhood size (``>= 1``).
+    seed : int, default 0
+    tree : scipy.spatial.cKDTree, optional
+        A tree over ``points`` (built when missing).
+
+    Returns
+    -------
+    ndarray (Q,) int64, sorted.
+    """
+    from scipy.spatial import cKDTree
+
+    n = len(points)
+    k = int(min(max(k, 1), n))
+    tree = cKDTree(points) if tree is None else tree
+    nb = np.asarray(tree.query(points, k=k, workers=-1)[1]).reshape(n, k)
+    prio = np.random.default_rng(seed).permutation(n).astype(np.int64)
+    covered = np.zeros(n, bool)
+    chosen = np.zeros(n, bool)
+    while not covered.all():
+        live = np.where(covered, -1, prio)
+        cand = np.flatnonzero(~covered)
+        best = live[nb[cand]].max(axis=1)
+        pick = cand[live[cand] >= best]
+        chosen[pick] = True
+        covered[pick] = True
+        covered[nb[pick].ravel()] = True
+    return np.flatnonzero(chosen)
+
+
+def refine_normals_array(points, *, init=None, model=None, mode: str = "fast", batch_size: int = 256,
+                         seed: int = 0, max_tile_points: int | None = 500_000, progress: bool = False):
     """Refine oriented normals of an ``(N, 3)`` array.
 
     Parameters
@@ -41,12 +99,27 @@ def refine_normals_array(points, *, init=None, model=None, batch_size: int = 256
     init : array_like, shape (N, 3), optional
         Initial oriented normals from any method; default: the data-driven
         PCA + MST initialiser. NaN, Inf or zero rows raise ``ValueError``.
-    model : OCMGNet or path
-        Required (see :class:`NoModelError`).
+    model : OCMGNet or path, optional
+        Default: the shipped CPU model.
+    mode : {"fast", "balanced", "accurate"}, default "fast"
+        For a patch-to-patch model, how many query patches to run:
+        ``fast`` spaces queries one kept-neighbourhood apart (about
+        ``3 N / M`` patches), ``balanced`` half that, ``accurate`` uses every
+        point as a query. Each point's normal is the rank-weighted mean of
+        the predictions of all patches it is kept in, its sign the weighted
+        vote of those patches' sign decisions (relative to its initial
+        normal). A one-normal-per-query model always runs every point.
     batch_size : int, default 256
         Query points per forward pass.
     seed : int, default 0
-        Seeds the global subsample draws and the initialiser.
+        Seeds query selection, the global subsample draws and the initialiser.
+    max_tile_points : int or None, default 500_000
+        Larger clouds are processed in overlapping tiles of at most this many
+        points (plus a margin of two patch radii), initialised and refined
+        tile by tile, with signs made consistent across tile borders (see
+        :mod:`ocmg_o3d.tiling`); this bounds memory. ``None``: never tile.
+        Tiling changes the result only near borders and through the global
+        subsample ``D``, which is then drawn from the tile.
     progress : bool, default False
         Show a tqdm bar.
 
@@ -55,44 +128,101 @@ def refine_normals_array(points, *, init=None, model=None, batch_size: int = 256
     normals : ndarray, shape (N, 3), float64
         Refined unit normals, same order as ``points``.
     confidence : ndarray, shape (N,), float64
-        Orientation confidence ``|sigmoid(phi+) - sigmoid(phi-)|`` in [0, 1]:
-        how decisively the sign heads chose between keeping and flipping
-        the initial sign.
+        Orientation confidence in [0, 1]: the weighted mean over the patches
+        of ``|sigmoid(phi+) - sigmoid(phi-)|`` (how decisively the sign heads
+        chose), times the agreement of their sign votes.
     """
+    if mode not in MODES:
+        raise ValueError(f"mode must be one of {sorted(MODES)}; got {mode!r}")
+    if isinstance(batch_size, bool) or int(batch_size) != batch_size or batch_size < 1:
+        raise ValueError(f"batch_size must be a positive integer; got {batch_size!r}")
+    if max_tile_points is not None and (int(max_tile_points) != max_tile_points or max_tile_points < 1000):
+        raise ValueError(f"max_tile_points must be None or an integer >= 1000; got {max_tile_points!r}")
+    pts = as_points(points, min_points=3)
+    check_spans_plane(pts)
+    net = _resolve_model(model)
+    if init is not None:
+        init = as_normals(init, len(pts), name="init")
+    if max_tile_points is None or len(pts) <= max_tile_points:
+        return _refine_cloud(pts, init, net, mode, int(batch_size), seed, progress)
+    from .tiling import patch_margin, process_in_tiles
+
+    margin = patch_margin(pts, net.config.n_patch, seed=seed)
+
+    def one_tile(p, idx):
+        return _refine_cloud(p, None if init is None else init[idx], net, mode, int(batch_size), seed, False)
+
+    normals, conf, _ = process_in_tiles(pts, one_tile, max_points=int(max_tile_points), margin=margin,
+                                        progress=progress)
+    return normals, conf
+
+
+def _refine_cloud(pts, init, net, mode, batch_size, seed, progress):
+    """:func:`refine_normals_array` on one validated cloud (or tile)."""
     import torch
     from tqdm import tqdm
 
     from .initializer import estimate_initial_normals
     from .patches import build_batch, prepare_cloud
 
-    net = _resolve_model(model)
-    if int(batch_size) != batch_size or batch_size < 1:
-        raise ValueError(f"batch_size must be a positive integer; got {batch_size!r}")
-    pts = as_points(points, min_points=3)
-    check_spans_plane(pts)
     if init is None:
         init = estimate_initial_normals(pts, seed=seed)
     init = as_normals(init, len(pts), name="init")
     cloud = prepare_cloud(pts, init)
     cfg = net.config
-    rng = np.random.default_rng(seed)
-    normals = np.empty_like(pts)
-    conf = np.empty(len(pts))
+    n = len(pts)
+    m = net.n_kept() if cfg.patch_to_patch else 1
+    frac = MODES[mode]
+    if cfg.patch_to_patch and frac is not None:
+        queries = select_queries(cloud.points, max(1, int(round(m * frac))), seed=seed, tree=cloud.tree)
+    else:
+        queries = np.arange(n)
+    rng = np.random.default_rng([seed, 1])
+    ranks = np.arange(m)
+    w_rank = np.exp(-0.5 * (ranks / max(m / 2.0, 1.0)) ** 2)
+    acc = np.zeros((n, 3))
+    wsum = np.zeros(n)
+    vote = np.zeros(n)
+    conf_acc = np.zeros(n)
     net.eval()
-    starts = range(0, len(pts), int(batch_size))
+    starts = range(0, len(queries), int(batch_size))
     with torch.inference_mode():
         for s in tqdm(starts, desc="refine", disable=not progress, unit="batch"):
-            q = np.arange(s, min(s + int(batch_size), len(pts)))
-            b = build_batch(cloud, q, cfg.n_patch, cfg.n_sample, rng=rng)
-            out = net(torch.from_numpy(b["patch"]), torch.from_numpy(b["sample"]), torch.from_numpy(b["init"]))
-            n_frame = out["normal"].double().numpy()
-            normals[q] = np.einsum("bij,bj->bi", b["frame"], n_frame)
-            conf[q] = (torch.sigmoid(out["logit_pos"]) - torch.sigmoid(out["logit_neg"])).abs().double().numpy()
-    normals /= np.linalg.norm(normals, axis=1, keepdims=True)
+            q = queries[s: s + int(batch_size)]
+            b = build_batch(cloud, q, cfg.n_patch, cfg.n_sample, rng=rng, n_point_init=net.n_point_init())
+            out = net(torch.from_numpy(b["patch"]), torch.from_numpy(b["sample"]), torch.from_numpy(b["init"]),
+                      torch.from_numpy(b["point_init"]) if "point_init" in b else None)
+            frame = b["frame"]
+            n_q = np.einsum("bij,bj->bi", frame, out["normal"].double().numpy())
+            c_q = (torch.sigmoid(out["logit_pos"]) - torch.sigmoid(out["logit_neg"])).abs().double().numpy()
+            # sign decision of each patch relative to the initial normal of its query
+            flip_q = np.where((n_q * init[q]).sum(axis=1) < 0, -1.0, 1.0)
+            if cfg.patch_to_patch:
+                idx = b["index"][:, :m]
+                pn = np.einsum("bij,bkj->bki", frame, out["point_normals"].double().numpy())
+                idx = np.concatenate([q[:, None], idx], axis=1)
+                pn = np.concatenate([n_q[:, None, :], pn], axis=1)
+                w = np.broadcast_to(np.concatenate([[1.0], w_rank]), idx.shape)
+            else:
+                idx, pn, w = q[:, None], n_q[:, None, :], np.ones((len(q), 1))
+            # align every prediction with its point's initial normal, then accumulate
+            side = np.where((pn * init[idx]).sum(axis=2) < 0, -1.0, 1.0)
+            flat, wf = idx.ravel(), (w * side).ravel()
+            for a in range(3):
+                acc[:, a] += np.bincount(flat, weights=(pn[:, :, a]).ravel() * wf, minlength=n)
+            wsum += np.bincount(flat, weights=w.ravel(), minlength=n)
+            vote += np.bincount(flat, weights=(w * flip_q[:, None]).ravel(), minlength=n)
+            conf_acc += np.bincount(flat, weights=(w * c_q[:, None]).ravel(), minlength=n)
+    norm = np.linalg.norm(acc, axis=1)
+    if not np.all(wsum > 0) or not np.all(norm > 0):  # cannot happen: every point is covered
+        raise RuntimeError("internal error: a point received no prediction")
+    sign = np.where(vote < 0, -1.0, 1.0)
+    normals = acc / norm[:, None] * sign[:, None]
+    conf = np.clip(conf_acc / wsum * np.abs(vote) / wsum, 0.0, 1.0)
     return normals, conf
 
 
-def refine_normals(pcd, *, init=None, model=None, batch_size: int = 256, seed: int = 0,
+def refine_normals(pcd, *, init=None, model=None, mode: str = "fast", batch_size: int = 256, seed: int = 0,
                    return_confidence: bool = False, progress: bool = False):
     """Refined oriented normals for an Open3D cloud (OCMG-Net).
 
@@ -103,9 +233,9 @@ def refine_normals(pcd, *, init=None, model=None, batch_size: int = 256, seed: i
     init : ndarray (N, 3) or "cloud", optional
         Initial normals: an array, ``"cloud"`` to use the normals stored on
         ``pcd``, or ``None`` for the built-in PCA + MST initialiser.
-    model : OCMGNet or path
-        Required until trained weights ship.
-    batch_size, seed, progress
+    model : OCMGNet or path, optional
+        Default: the shipped CPU model (``ocmg_o3d/weights``).
+    mode, batch_size, seed, progress
         See :func:`refine_normals_array`.
     return_confidence : bool, default False
         Also return the per-point orientation confidence ``(N,) float64``.
@@ -126,7 +256,7 @@ def refine_normals(pcd, *, init=None, model=None, batch_size: int = 256, seed: i
         init = cloud_normals(pcd)
         if init is None:
             raise ValueError("init='cloud' but pcd has no normals")
-    normals, conf = refine_normals_array(pts, init=init, model=model, batch_size=batch_size, seed=seed,
-                                         progress=progress)
+    normals, conf = refine_normals_array(pts, init=init, model=model, mode=mode, batch_size=batch_size,
+                                         seed=seed, progress=progress)
     out = with_normals(pcd, normals)
     return (out, conf) if return_confidence else out

@@ -29,7 +29,7 @@ class TrainSettings:
     Attributes
     ----------
     config : str
-        ``"cpu"`` or ``"paper"`` (see :mod:`ocmg_o3d.network`).
+        A name in :data:`ocmg_o3d.network.CONFIGS` (``cpu``, ``cpu-p2p``, ``paper``).
     steps : int
         Total optimiser steps (the cosine schedule spans them).
     batch_size : int
@@ -122,8 +122,10 @@ def load_training_clouds(source: str, *, variants: Sequence[str], n_points: int,
 
 
 def _batch(clouds, settings: TrainSettings, cfg, step: int, *, augment: bool = True):
+    from .hierarchy import HierarchicalFusion
     from .patches import build_batch
 
+    n_kept = HierarchicalFusion.kept(cfg.n_patch, cfg.hier_ratios)
     rng = np.random.default_rng([settings.seed, step])
     per = settings.batch_size // settings.clouds_per_batch
     sizes = [per] * settings.clouds_per_batch
@@ -132,7 +134,9 @@ def _batch(clouds, settings: TrainSettings, cfg, step: int, *, augment: bool = T
     for size in sizes:
         c = clouds[int(rng.integers(len(clouds)))]
         q = rng.integers(len(c.points), size=size)
-        parts.append(build_batch(c, q, cfg.n_patch, cfg.n_sample, rng=rng, augment=augment, with_target=True))
+        parts.append(build_batch(c, q, cfg.n_patch, cfg.n_sample, rng=rng, augment=augment, with_target=True,
+                                 n_point_targets=n_kept if cfg.patch_to_patch else 0,
+                                 n_point_init=n_kept if cfg.patch_to_patch and cfg.init_residual else 0))
     return {k: np.concatenate([p[k] for p in parts]) for k in parts[0]}
 
 
@@ -153,8 +157,10 @@ def _validate(net, clouds, settings: TrainSettings, device) -> dict:
         for i, c in enumerate(clouds):
             rng = np.random.default_rng([settings.seed, 10 ** 9 + i])
             q = rng.choice(len(c.points), size=min(settings.val_queries, len(c.points)), replace=False)
-            b = build_batch(c, q, net.config.n_patch, net.config.n_sample, rng=rng, with_target=True)
-            out = net(*(torch.from_numpy(b[k]).to(device) for k in ("patch", "sample", "init")))
+            b = build_batch(c, q, net.config.n_patch, net.config.n_sample, rng=rng, with_target=True,
+                            n_point_init=net.n_point_init())
+            out = net(*(torch.from_numpy(b[k]).to(device) for k in ("patch", "sample", "init")),
+                      torch.from_numpy(b["point_init"]).to(device) if "point_init" in b else None)
             n = out["normal"].double().cpu().numpy()
             t = b["target"].astype(np.float64)
             ini = b["init"].astype(np.float64)
@@ -197,9 +203,11 @@ def train(clouds, out_dir, settings: TrainSettings, *, val_clouds=(), resume: bo
 
     from .checkpoint import load_checkpoint, save_checkpoint, save_weights
     from .losses import total_loss
-    from .network import CPU, PAPER, OCMGNet
+    from .network import CONFIGS, OCMGNet
 
-    cfg = {"cpu": CPU, "paper": PAPER}[settings.config]
+    if settings.config not in CONFIGS:
+        raise ValueError(f"unknown config {settings.config!r}; known: {sorted(CONFIGS)}")
+    cfg = CONFIGS[settings.config]
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     device = torch.device(settings.device)
@@ -229,9 +237,10 @@ def train(clouds, out_dir, settings: TrainSettings, *, val_clouds=(), resume: bo
     bar = tqdm(total=settings.steps, initial=step, desc=f"train {cfg.name}", disable=not progress)
     while step < stop_at:
         b = _batch(clouds, settings, cfg, step)
-        x = {k: torch.from_numpy(b[k]).to(device) for k in ("patch", "sample", "init", "target")}
-        res = net(x["patch"], x["sample"], x["init"])
-        loss, terms = total_loss(res, x["target"], x["patch"][:, : net.n_kept()])
+        x = {k: torch.from_numpy(b[k]).to(device) for k in ("patch", "sample", "init", "target", "point_target",
+                                                            "point_init") if k in b}
+        res = net(x["patch"], x["sample"], x["init"], x.get("point_init"))
+        loss, terms = total_loss(res, x["target"], x["patch"][:, : net.n_kept()], point_target=x.get("point_target"))
         opt.zero_grad(set_to_none=True)
         loss.backward()
         opt.step()

@@ -31,5 +31,5 @@ if ! "$PY" -c "import torch, sys; sys.exit(0 if torch.__version__.startswith('2.
   fi
 fi
 
-"$PY" -m pip install -q --disable-pip-version-check --root-user-action=ignore -e ".[test]"
+"$PY" -m pip install -q --disable-pip-version-check --root-user-action=ignore -e ".[test,las]"
 "$PY" -c "import ocmg_o3d, open3d, torch; print('setup: ok, open3d', open3d.__version__, 'torch', torch.__version__)"

@@ -136,8 +136,12 @@ def test_recon_script(tmp_path):
     assert abs(np.linalg.norm(np.asarray(mesh.vertices), axis=1).mean() - 1) < 0.01
     r = run(str(src), str(tmp_path / "x.ply"), "--normals", "given")
     assert r.returncode == 2 and "has no normals" in r.stderr
-    r = run(str(src), str(tmp_path / "x.ply"), "--normals", "ocmg")
-    assert r.returncode == 2 and "needs a trained model" in r.stderr
+    r = run(str(src), str(tmp_path / "mesh2.ply"), "--depth", "6")  # default: shipped model's normals
+    assert r.returncode == 0, r.stderr[-2000:]
+    mesh = o3d.io.read_triangle_mesh(str(tmp_path / "mesh2.ply"))
+    assert abs(np.linalg.norm(np.asarray(mesh.vertices), axis=1).mean() - 1) < 0.01
+    r = run(str(src), str(tmp_path / "x.ply"), "--model", str(tmp_path / "none.safetensors"))
+    assert r.returncode == 2 and "not found" in r.stderr
     r = run(str(tmp_path / "missing.ply"), str(tmp_path / "x.ply"))
     assert r.returncode == 2 and "not found" in r.stderr
 

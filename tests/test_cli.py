@@ -28,7 +28,7 @@ def test_demo_runs_and_writes_ply(tmp_path):
 
     r = run("demo", "--points", "4000", "--out", str(tmp_path))
     assert r.returncode == 0, r.stderr[-3000:]
-    assert "RMSE unoriented" in r.stdout
+    assert "RMSE unoriented" in r.stdout and "ocmg_o3d" in r.stdout and "initialiser" in r.stdout
     plys = sorted(tmp_path.glob("*.ply"))
     assert len(plys) == 2
     pc = o3d.io.read_point_cloud(str(plys[1]))
@@ -53,3 +53,37 @@ def test_init_command_and_errors(tmp_path):
     assert r.returncode == 2 and "not found" in r.stderr
     r = run("bench", "--estimators", "magic", "--shapes", "analytic")
     assert r.returncode == 2 and "unknown estimator" in r.stderr
+
+
+def test_refine_command_keeps_points_and_orients_a_ball(tmp_path):
+    import open3d as o3d
+
+    rng = np.random.default_rng(1)
+    p = rng.normal(size=(5000, 3))
+    p /= np.linalg.norm(p, axis=1, keepdims=True)
+    src = tmp_path / "ball.ply"
+    o3d.io.write_point_cloud(str(src), o3d.geometry.PointCloud(o3d.utility.Vector3dVector(p)))
+    r = run("refine", str(src), str(tmp_path / "out.ply"))
+    assert r.returncode == 0, r.stderr[-3000:]
+    assert "orientation confidence" in r.stdout
+    out = o3d.io.read_point_cloud(str(tmp_path / "out.ply"))
+    assert np.array_equal(np.asarray(out.points), p)
+    dots = np.einsum("ij,ij->i", np.asarray(out.normals), p)
+    assert (dots > 0.99).mean() > 0.99, f"only {100 * (dots > 0.99).mean():.1f} % of the ball's normals are outward"
+    r = run("refine", str(src), str(tmp_path / "x.ply"), "--init", "cloud")
+    assert r.returncode == 2 and "no normals" in r.stderr
+    r = run("refine", str(src), str(tmp_path / "x.ply"), "--model", str(tmp_path / "none.safetensors"))
+    assert r.returncode == 2 and "not found" in r.stderr
+
+
+def test_bench_ocmg_rows_reuse_their_start(tmp_path):
+    r = run("bench", "--shapes", "analytic", "--names", "sphere_analytic", "--variants", "med",
+            "--points", "4000", "--estimators", "init,ocmg,o3d-k30,ocmg@o3d-k30", "--baseline", "o3d-k30",
+            "--out", str(tmp_path))
+    assert r.returncode == 0, r.stderr[-3000:]
+    rows = {x["estimator"]: x for x in json.loads((tmp_path / "results.json").read_text())}
+    # each ocmg row is timed end to end: at least the time of the estimator it started from
+    assert rows["ocmg"]["seconds"] > rows["init"]["seconds"]
+    assert rows["ocmg@o3d-k30"]["seconds"] > rows["o3d-k30"]["seconds"]
+    md = (tmp_path / "bench.md").read_text()
+    assert "Ratios to the baseline" in md and "`ocmg@o3d-k30` vs its start `o3d-k30`" in md

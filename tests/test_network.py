@@ -207,9 +207,13 @@ def test_output_rotates_with_input():
     assert np.percentile(err, 99.5) < 1e-3, f"rotated output differs by up to {err.max():.2e} deg"
 
 
-def test_refine_requires_a_model():
+def test_refine_without_shipped_weights_names_the_path(tmp_path, monkeypatch):
+    from ocmg_o3d import refine
+
+    missing = tmp_path / "weights" / "none.safetensors"
+    monkeypatch.setattr(refine, "shipped_weights_path", lambda: missing)
     p = np.random.default_rng(0).normal(size=(100, 3))
-    with pytest.raises(NoModelError, match="needs a trained model"):
+    with pytest.raises(NoModelError, match="no shipped weights at .*none.safetensors"):
         refine_normals(p)
 
 

@@ -1,0 +1,170 @@
+"""Bad input never crashes (issue 6): every case runs in its own subprocess.
+
+A case either ends in the stated correct result (the snippet prints ``OK``
+after its own checks) or in the stated Python exception with a message
+naming the problem. A segfault, an abort or a hang (timeout) fails the
+case without taking the test run down. The table in README.md lists the
+same cases.
+"""
+import subprocess
+import sys
+import textwrap
+
+import pytest
+
+PRELUDE = """
+import numpy as np
+import ocmg_o3d as oc
+rng = np.random.default_rng(0)
+def ball(n, c=(0, 0, 0), r=1.0):
+    v = rng.normal(size=(n, 3)); v /= np.linalg.norm(v, axis=1, keepdims=True)
+    return np.asarray(c, float) + r * v, v
+def outward(n, v):
+    return float((np.einsum('ij,ij->i', n, v) > 0.9).mean())
+"""
+
+# (id, snippet, expected): expected is "OK" or (exception name, message fragment)
+CASES = [
+    ("empty", "oc.refine_normals(np.zeros((0, 3)))", ("ValueError", "has 0 points; need at least 3")),
+    ("one_point", "oc.refine_normals(np.zeros((1, 3)))", ("ValueError", "has 1 point; need at least 3")),
+    ("two_points", "oc.initial_normals(np.eye(3)[:2])", ("ValueError", "has 2 points; need at least 3")),
+    ("three_points", """
+p = np.array([[0, 0, 0], [1, 0, 0], [0, 1, 0.0]])
+n = oc.refine_normals_array(p)[0]
+assert n.shape == (3, 3) and np.allclose(np.abs(n[:, 2]), 1, atol=1e-6), n
+assert len(set(np.sign(n[:, 2]))) == 1, n
+print('OK')""", "OK"),
+    ("fewer_than_patch", """
+p, v = ball(60)
+n = oc.refine_normals_array(p)[0]
+assert n.shape == (60, 3) and np.isfinite(n).all()
+assert outward(n, v) > 0.9, outward(n, v)
+print('OK')""", "OK"),
+    ("nan_some", "p, _ = ball(1000); p[7, 1] = np.nan; oc.refine_normals(p)",
+     ("ValueError", "1 of 1000 points with NaN or Inf coordinates (first at index 7)")),
+    ("nan_all", "oc.initial_normals(np.full((50, 3), np.nan))", ("ValueError", "50 of 50 points with NaN or Inf")),
+    ("inf", "p, _ = ball(500); p[3, 0] = np.inf; oc.reconstruct(p)", ("ValueError", "NaN or Inf")),
+    ("identical", "oc.refine_normals(np.ones((1000, 3)))", ("ValueError", "all 1000 points are identical")),
+    ("duplicates", """
+p, v = ball(2000)
+idx = rng.permutation(np.repeat(np.arange(2000), 5))
+n = oc.refine_normals_array(p[idx])[0]
+assert n.shape == (10000, 3) and np.isfinite(n).all()
+assert outward(n, v[idx]) > 0.99, outward(n, v[idx])
+print('OK')""", "OK"),
+    ("collinear", "t = np.linspace(0, 1, 500)[:, None]; oc.refine_normals(t * [1.0, 2.0, 3.0])",
+     ("ValueError", "collinear")),
+    ("coplanar", """
+g = np.stack(np.meshgrid(np.arange(80.0), np.arange(80.0)), -1).reshape(-1, 2)
+p = np.c_[g, np.zeros(len(g))]
+n = oc.refine_normals_array(p)[0]
+assert np.allclose(np.abs(n[:, 2]), 1, atol=1e-3), np.abs(n[:, 2]).min()
+assert len(set(np.sign(n[:, 2]))) == 1, 'mixed signs on a plane'
+print('OK')""", "OK"),
+    ("large_flat_part", """
+g = rng.uniform(-3, 3, size=(40000, 2)); plane = np.c_[g, np.zeros(len(g))]
+d, dv = ball(8000); d = d[d[:, 2] > 0.05]
+p = np.r_[plane, d]
+n = oc.refine_normals_array(p)[0]
+assert np.isfinite(n).all() and len(n) == len(p)
+assert (np.abs(n[:40000, 2]) > 0.95).mean() > 0.98
+print('OK')""", "OK"),
+    ("survey_offset_float64", """
+p, v = ball(5000)
+a = oc.refine_normals_array(p)[0]
+b = oc.refine_normals_array(p + [5e6, 4e6, 300.0])[0]
+err = np.degrees(np.arccos(np.clip(np.einsum('ij,ij->i', a, b), -1, 1)))
+assert np.percentile(err, 99) < 0.05, err.max()
+assert outward(b, v) > 0.99
+print('OK')""", "OK"),
+    ("survey_offset_float32", "p, _ = ball(5000); oc.refine_normals((p + 5e6).astype(np.float32))",
+     ("ValueError", "rounded to steps of 0.5")),
+    ("two_objects", """
+a, va = ball(3000); b, vb = ball(3000, c=(5, 0, 0), r=0.5)
+n = oc.refine_normals_array(np.r_[a, b])[0]
+assert outward(n[:3000], va) > 0.99 and outward(n[3000:], vb) > 0.99, (outward(n[:3000], va), outward(n[3000:], vb))
+print('OK')""", "OK"),
+    ("init_nan", "p, v = ball(800); v[5] = np.nan; oc.refine_normals(p, init=v)",
+     ("ValueError", "init has 1 of 800 points with NaN or Inf")),
+    ("init_zero", "p, v = ball(800); v[9] = 0; oc.refine_normals(p, init=v)",
+     ("ValueError", "init has 1 of 800 zero-length vectors (first at index 9)")),
+    ("init_rows", "p, v = ball(800); oc.refine_normals(p, init=v[:10])", ("ValueError", "init has 10 rows")),
+    ("init_missing", """
+import open3d as o3d
+p, _ = ball(800)
+oc.refine_normals(o3d.geometry.PointCloud(o3d.utility.Vector3dVector(p)), init='cloud')""",
+     ("ValueError", "pcd has no normals")),
+    ("weights_corrupted", """
+import shutil, tempfile, pathlib
+from ocmg_o3d.refine import shipped_weights_path
+d = pathlib.Path(tempfile.mkdtemp()); src = shipped_weights_path()
+for ext in ('.safetensors', '.json', '.sha256'):
+    shutil.copy(src.with_suffix(ext), d / ('m' + ext))
+b = bytearray((d / 'm.safetensors').read_bytes()); b[-5] ^= 0xFF; (d / 'm.safetensors').write_bytes(bytes(b))
+p, _ = ball(500)
+oc.refine_normals(p, model=d / 'm.safetensors')""", ("ValueError", "does not match")),
+    ("weights_mismatched", """
+import tempfile, pathlib
+from ocmg_o3d.checkpoint import load_weights, save_weights
+from ocmg_o3d.network import CPU, OCMGNet
+d = pathlib.Path(tempfile.mkdtemp())
+save_weights(OCMGNet(CPU), d / 'm.safetensors')
+from ocmg_o3d.network import CPU_P2P
+load_weights(d / 'm.safetensors', config=CPU_P2P)""", ("ValueError", "differs from the requested")),
+    ("weights_junk", """
+import tempfile, pathlib, hashlib
+d = pathlib.Path(tempfile.mkdtemp()); f = d / 'm.safetensors'; f.write_bytes(b'not a model')
+(d / 'm.sha256').write_text(hashlib.sha256(b'not a model').hexdigest() + '  m.safetensors')
+p, _ = ball(500)
+oc.refine_normals(p, model=f)""", ("ValueError", "not a readable safetensors file")),
+    ("wrong_type", "oc.refine_normals([['a', 'b', 'c']] * 10)", ("TypeError", "must be a real numeric array")),
+    ("tensor_cloud", """
+import open3d as o3d
+p, v = ball(3000)
+t = o3d.t.geometry.PointCloud(o3d.core.Tensor(p.astype(np.float32)))
+out = oc.refine_normals(t)
+assert isinstance(out, o3d.t.geometry.PointCloud)
+n = out.point.normals.numpy()
+assert n.dtype == np.float64 and n.shape == (3000, 3) and outward(n, v) > 0.99
+assert np.array_equal(out.point.positions.numpy(), t.point.positions.numpy())
+print('OK')""", "OK"),
+    ("reconstruct_one_point", "oc.reconstruct(np.zeros((1, 3)))", ("ValueError", "need at least")),
+    ("denoise_collinear", "t = np.linspace(0, 1, 300)[:, None]; oc.denoise(t * [1.0, 0, 0])", ("ValueError", "collinear")),
+]
+
+
+def _run(code: str, timeout: float = 240):
+    return subprocess.run([sys.executable, "-c", PRELUDE + textwrap.dedent(code)], capture_output=True, text=True,
+                          timeout=timeout)
+
+
+@pytest.mark.parametrize("code,expected", [c[1:] for c in CASES], ids=[c[0] for c in CASES])
+def test_bad_input_case(code, expected):
+    try:
+        r = _run(code)
+    except subprocess.TimeoutExpired:
+        pytest.fail("the case hung (no answer within 240 s)")
+    assert r.returncode >= 0, f"killed by signal {-r.returncode} (a crash, not a Python exception)\n{r.stderr[-2000:]}"
+    if expected == "OK":
+        assert r.returncode == 0 and r.stdout.strip().endswith("OK"), f"expected a correct result:\n{r.stderr[-2000:]}"
+    else:
+        exc, msg = expected
+        assert r.returncode == 1, f"expected {exc}, got exit {r.returncode}:\n{r.stdout[-500:]}{r.stderr[-2000:]}"
+        last = r.stderr.strip().splitlines()[-1]
+        assert last.startswith(exc + ":") and msg in last, f"expected {exc} naming {msg!r}; got: {last}"
+
+
+@pytest.mark.parametrize("name,content,fragment", [
+    ("cloud.foo", "1 2 3\n", "no points read"),
+    ("missing.ply", None, "not found"),
+    ("empty.xyz", "", "no points read"),
+])
+def test_cli_bad_files(tmp_path, name, content, fragment):
+    src = tmp_path / name
+    if content is not None:
+        src.write_text(content)
+    for cmd in ("refine", "init"):
+        r = subprocess.run([sys.executable, "-m", "ocmg_o3d", cmd, str(src), str(tmp_path / "out.ply")],
+                           capture_output=True, text=True, timeout=120)
+        assert r.returncode == 2, f"{cmd}: exit {r.returncode}, stderr {r.stderr[-500:]}"
+        assert fragment in r.stderr and "Traceback" not in r.stderr, r.stderr[-500:]

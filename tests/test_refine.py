@@ -1,0 +1,159 @@
+"""Patch-to-patch head and fast inference (issue 4)."""
+from dataclasses import replace
+
+import numpy as np
+import pytest
+import torch
+
+from ocmg_o3d import losses
+from ocmg_o3d.initializer import estimate_initial_normals
+from ocmg_o3d.network import CPU_P2P, CPU_P2P_RES, OCMGNet
+from ocmg_o3d.patches import build_batch, prepare_cloud
+from ocmg_o3d.refine import MODES, refine_normals_array, select_queries
+
+TINY_P2P = replace(CPU_P2P_RES, name="tiny-p2p", n_patch=48, n_sample=64, qstn_widths=(16, 32, 64), qstn_fc=(32, 16))
+
+
+def _sphere(n, seed=0):
+    v = np.random.default_rng(seed).normal(size=(n, 3))
+    return v / np.linalg.norm(v, axis=1, keepdims=True)
+
+
+@pytest.mark.parametrize("cfg", [CPU_P2P, CPU_P2P_RES], ids=["p2p", "p2p-res"])
+def test_point_head_shapes_targets_and_gradient(cfg):
+    torch.manual_seed(0)
+    pts = _sphere(3000)
+    c = prepare_cloud(pts, pts, target=pts)
+    net = OCMGNet(cfg)
+    m = net.n_kept()
+    b = build_batch(c, np.arange(0, 3000, 300), cfg.n_patch, cfg.n_sample, rng=np.random.default_rng(0),
+                    with_target=True, n_point_targets=m, augment=True, n_point_init=net.n_point_init())
+    assert b["point_target"].shape == (10, m, 3) and b["index"].shape == (10, cfg.n_patch)
+    # the point targets are the kept points' own targets, rotated into the frame like the query's
+    assert np.allclose(b["point_target"][:, 0], b["target"], atol=1e-6)
+    x = {k: torch.from_numpy(b[k]) for k in ("patch", "sample", "init", "target", "point_target", "point_init")
+         if k in b}
+    assert ("point_init" in x) == cfg.init_residual
+    out = net(x["patch"], x["sample"], x["init"], x.get("point_init"))
+    assert out["point_normals"].shape == (10, m, 3)
+    assert torch.allclose(out["point_normals"].norm(dim=2), torch.ones(10, m), atol=1e-5)
+    loss, terms = losses.total_loss(out, x["target"], x["patch"][:, :m], point_target=x["point_target"])
+    assert set(terms) == {"L1", "L2", "L3", "L4", "L5", "L6"}
+    loss.backward()
+    dead = [k for k, v in net.named_parameters() if v.grad is None or not torch.any(v.grad != 0)]
+    assert not dead, f"no gradient reaches {dead}"
+    with pytest.raises(ValueError, match="point_target"):
+        losses.total_loss(out, x["target"], x["patch"][:, :m])
+
+
+def test_untrained_residual_network_returns_the_initial_normals():
+    torch.manual_seed(0)
+    rng = np.random.default_rng(2)
+    pts = _sphere(3000)
+    init = pts + 0.2 * rng.normal(size=pts.shape)  # deliberately poor initial normals
+    c = prepare_cloud(pts, init)
+    net = OCMGNet(CPU_P2P_RES).eval()
+    b = build_batch(c, np.arange(0, 3000, 100), CPU_P2P_RES.n_patch, CPU_P2P_RES.n_sample, rng=rng,
+                    n_point_init=net.n_point_init())
+    with torch.inference_mode():
+        out = net(*(torch.from_numpy(b[k]) for k in ("patch", "sample", "init", "point_init")))
+    dev = np.degrees(np.arccos(np.clip(np.abs((out["normal_u"].numpy() * b["init"]).sum(1)
+                                              / np.linalg.norm(b["init"], axis=1)), 0, 1)))
+    assert dev.max() < 5.0, f"untrained residual head deviates from the initial normal by up to {dev.max():.1f} deg"
+    with pytest.raises(ValueError, match="point_init"):
+        net(*(torch.from_numpy(b[k]) for k in ("patch", "sample", "init")))
+
+
+def test_point_sine_loss_is_sign_free():
+    t = torch.nn.functional.normalize(torch.randn(4, 5, 3), dim=2)
+    assert losses.point_sine_loss(-t, t) < 1e-6
+    n = torch.zeros_like(t)
+    n[..., 0] = 1.0
+    t2 = torch.zeros_like(t)
+    t2[..., 1] = 1.0
+    assert abs(float(losses.point_sine_loss(n, t2)) - 1.0) < 1e-6
+
+
+@pytest.mark.parametrize("k", [1, 8, 32])
+def test_select_queries_covers_every_point(k):
+    from scipy.spatial import cKDTree
+
+    pts = _sphere(20_000, seed=1)
+    q = select_queries(pts, k, seed=3)
+    nb = cKDTree(pts).query(pts[q], k=k)[1].reshape(len(q), k)
+    covered = np.zeros(len(pts), bool)
+    covered[nb.ravel()] = True
+    covered[q] = True
+    assert covered.all(), f"{(~covered).sum()} points are in no query's {k}-neighbourhood"
+    assert np.array_equal(q, select_queries(pts, k, seed=3)), "same seed, different queries"
+    if k > 1:  # spaced: far fewer queries than points, at most ~4 N / k
+        assert len(q) < 4 * len(pts) / k, f"{len(q)} queries for {len(pts)} points at k={k}"
+    else:
+        assert len(q) == len(pts)
+
+
+@pytest.mark.parametrize("mode", sorted(MODES))
+def test_patch_to_patch_refine_is_complete_and_deterministic(mode):
+    torch.manual_seed(0)
+    net = OCMGNet(TINY_P2P).eval()
+    pts = _sphere(4000, seed=2) * 2.0 + 1e3
+    init = estimate_initial_normals(pts)
+    n1, c1 = refine_normals_array(pts, init=init, model=net, mode=mode, seed=5)
+    n2, c2 = refine_normals_array(pts, init=init, model=net, mode=mode, seed=5)
+    assert n1.shape == (4000, 3) and np.isfinite(n1).all() and np.allclose(np.linalg.norm(n1, axis=1), 1)
+    assert ((c1 >= 0) & (c1 <= 1)).all()
+    assert np.array_equal(n1, n2) and np.array_equal(c1, c2), "same seed, different output"
+
+
+def test_patch_to_patch_output_rotates_with_input():
+    torch.manual_seed(0)
+    net = OCMGNet(TINY_P2P).eval()
+    pts = _sphere(3000, seed=4) * np.array([1.0, 0.7, 0.5])
+    init = estimate_initial_normals(pts)
+    Q, _ = np.linalg.qr(np.random.default_rng(3).normal(size=(3, 3)))
+    Q *= np.sign(np.linalg.det(Q))
+    a, _ = refine_normals_array(pts, init=init, model=net, seed=1)
+    b, _ = refine_normals_array(pts @ Q.T + 5.0, init=init @ Q.T, model=net, seed=1)
+    err = np.degrees(np.arccos(np.clip(np.einsum("ij,ij->i", a @ Q.T, b), -1, 1)))
+    assert np.percentile(err, 99.5) < 1e-3, f"rotated output differs by up to {err.max():.2e} deg"
+
+
+def test_bad_mode_and_batch_size():
+    net = OCMGNet(TINY_P2P).eval()
+    pts = _sphere(200)
+    with pytest.raises(ValueError, match="mode must be one of"):
+        refine_normals_array(pts, init=pts, model=net, mode="turbo")
+    with pytest.raises(ValueError, match="batch_size must be a positive integer"):
+        refine_normals_array(pts, init=pts, model=net, batch_size=0)
+
+
+def test_tiles_partition_the_cloud_and_extend_by_the_margin():
+    from ocmg_o3d.tiling import make_tiles
+
+    pts = np.random.default_rng(0).uniform(size=(20_000, 3))
+    tiles = make_tiles(pts, 3000, 0.05)
+    cores = np.concatenate([t.core for t in tiles])
+    assert np.array_equal(np.sort(cores), np.arange(len(pts))), "cores are not a partition"
+    assert max(len(t.core) for t in tiles) <= 3000
+    for t in tiles:
+        assert np.isin(t.core, t.ext).all()
+        lo, hi = pts[t.core].min(axis=0), pts[t.core].max(axis=0)
+        inside = np.all((pts >= lo - 0.05) & (pts <= hi + 0.05), axis=1)
+        assert np.array_equal(np.flatnonzero(inside), t.ext)
+
+
+def test_tile_signs_are_made_consistent():
+    from ocmg_o3d.tiling import process_in_tiles
+
+    pts = _sphere(30_000, seed=5)
+    rng = np.random.default_rng(1)
+
+    def fn(p, idx):  # exact normals with an arbitrary sign per tile
+        return p * rng.choice([-1.0, 1.0]), np.ones(len(p))
+
+    n, extra, report = process_in_tiles(pts, fn, max_points=4000, margin=0.1)
+    dots = np.einsum("ij,ij->i", n, pts)
+    assert len(report) >= 8 and any(f for _, f in report), "the test needs several tiles and a flip"
+    assert np.all(np.abs(dots) > 0.999) and len(set(np.sign(dots))) == 1, "signs differ across tiles"
+    assert np.array_equal(extra, np.ones(len(pts)))
+
