@@ -102,14 +102,16 @@ def noise_statistic(points: np.ndarray, *, seed: int = 0, n_queries: int = 2000,
 def choose_k(stat: float, n_points: int) -> int:
     """Map the noise statistic to a PCA neighbourhood size.
 
-    ``k = exp(6.86) * stat ** 1.89`` clamped to ``[12, min(n_points, 384)]``:
+    ``k = exp(6.86) * stat ** 1.89`` clamped to ``[12, min(n_points / 5, 384)]``
+    (a neighbourhood never spans more than a fifth of a small cloud):
     a power law fitted on the train split by ``scripts/calibrate_k.py``
     (mean unoriented PCA RMSE over 28 shapes x 6 variants: 12.25 deg with
     this rule, 11.90 deg for the per-cloud best k of the grid, 18.75 deg
     for a fixed k = 30).
     """
     k = np.exp(_K_LOG_A) * max(float(stat), 1e-6) ** _K_B
-    return int(np.clip(round(k), min(12, n_points), max(min(12, n_points), min(n_points, 384))))
+    lo = min(12, n_points)
+    return int(np.clip(round(k), lo, max(lo, min(n_points // 5, 384))))
 
 
 # fitted on the train split, see choose_k
@@ -228,7 +230,8 @@ def estimate_initial_normals(points, *, k: int | None = None, k_mst: int | None 
         k = choose_k(stat, n)
     k = int(min(k, n))
     normals = _pca_o3d(uq, max(k, 3))
-    k_orient = int(min(k_orient if k_orient is not None else _K_ORIENT, n))
+    # the default guide size is capped like k (a fifth of a small cloud); an explicit one is kept
+    k_orient = int(min(k_orient, n) if k_orient is not None else min(_K_ORIENT, max(k, n // 5)))
     k_mst = int(min(k_mst if k_mst is not None else _K_MST, n - 1))
     guide = normals.copy() if k_orient == k else _pca_o3d(uq, max(k_orient, 3))
 

@@ -89,8 +89,13 @@ def select_queries(points: np.ndarray, k: int, *, seed: int = 0, tree=None) -> n
     return np.flatnonzero(chosen)
 
 
+#: Default of ``flip_margin`` (see :func:`refine_normals_array`).
+FLIP_MARGIN = 1.0
+
+
 def refine_normals_array(points, *, init=None, model=None, mode: str = "fast", batch_size: int = 256,
-                         seed: int = 0, max_tile_points: int | None = 500_000, progress: bool = False):
+                         seed: int = 0, flip_margin: float = FLIP_MARGIN, max_tile_points: int | None = 500_000,
+                         progress: bool = False):
     """Refine oriented normals of an ``(N, 3)`` array.
 
     Parameters
@@ -113,6 +118,10 @@ def refine_normals_array(points, *, init=None, model=None, mode: str = "fast", b
         Query points per forward pass.
     seed : int, default 0
         Seeds query selection, the global subsample draws and the initialiser.
+    flip_margin : float, default :data:`FLIP_MARGIN`
+        A point's initial sign is reversed only when the confidence-weighted
+        vote of its patches, ``sum(w c s) / sum(w)`` with ``s = -1`` for
+        "flip", is below ``-flip_margin`` (in [0, 1]; 1 never flips).
     max_tile_points : int or None, default 500_000
         Larger clouds are processed in overlapping tiles of at most this many
         points (plus a margin of two patch radii), initialised and refined
@@ -128,14 +137,18 @@ def refine_normals_array(points, *, init=None, model=None, mode: str = "fast", b
     normals : ndarray, shape (N, 3), float64
         Refined unit normals, same order as ``points``.
     confidence : ndarray, shape (N,), float64
-        Orientation confidence in [0, 1]: the weighted mean over the patches
-        of ``|sigmoid(phi+) - sigmoid(phi-)|`` (how decisively the sign heads
-        chose), times the agreement of their sign votes.
+        Orientation confidence in [0, 1]: the absolute confidence-weighted
+        vote, ``|sum(w c s)| / sum(w)`` over the patches containing the point,
+        with ``c = |sigmoid(phi+) - sigmoid(phi-)|`` (how decisively the sign
+        heads chose) and ``s`` their sign decision: 1 when all patches agree
+        decisively, near 0 when they disagree or hesitate.
     """
     if mode not in MODES:
         raise ValueError(f"mode must be one of {sorted(MODES)}; got {mode!r}")
     if isinstance(batch_size, bool) or int(batch_size) != batch_size or batch_size < 1:
         raise ValueError(f"batch_size must be a positive integer; got {batch_size!r}")
+    if not 0.0 <= float(flip_margin) <= 1.0:
+        raise ValueError(f"flip_margin must be in [0, 1]; got {flip_margin!r}")
     if max_tile_points is not None and (int(max_tile_points) != max_tile_points or max_tile_points < 1000):
         raise ValueError(f"max_tile_points must be None or an integer >= 1000; got {max_tile_points!r}")
     pts = as_points(points, min_points=3)
@@ -144,21 +157,26 @@ def refine_normals_array(points, *, init=None, model=None, mode: str = "fast", b
     if init is not None:
         init = as_normals(init, len(pts), name="init")
     if max_tile_points is None or len(pts) <= max_tile_points:
-        return _refine_cloud(pts, init, net, mode, int(batch_size), seed, progress)
+        return _refine_cloud(pts, init, net, mode, int(batch_size), seed, float(flip_margin), progress)
     from .tiling import patch_margin, process_in_tiles
 
     margin = patch_margin(pts, net.config.n_patch, seed=seed)
 
     def one_tile(p, idx):
-        return _refine_cloud(p, None if init is None else init[idx], net, mode, int(batch_size), seed, False)
+        return _refine_cloud(p, None if init is None else init[idx], net, mode, int(batch_size), seed,
+                             float(flip_margin), False)
 
     normals, conf, _ = process_in_tiles(pts, one_tile, max_points=int(max_tile_points), margin=margin,
                                         progress=progress)
     return normals, conf
 
 
-def _refine_cloud(pts, init, net, mode, batch_size, seed, progress):
-    """:func:`refine_normals_array` on one validated cloud (or tile)."""
+def _refine_cloud(pts, init, net, mode, batch_size, seed, flip_margin, progress, *, parts: bool = False):
+    """:func:`refine_normals_array` on one validated cloud (or tile).
+
+    With ``parts``: ``(normals aligned with init (N,3), confidence-weighted vote (N,), confidence (N,))``
+    instead, for calibrating ``flip_margin``.
+    """
     import torch
     from tqdm import tqdm
 
@@ -185,40 +203,49 @@ def _refine_cloud(pts, init, net, mode, batch_size, seed, progress):
     vote = np.zeros(n)
     conf_acc = np.zeros(n)
     net.eval()
-    starts = range(0, len(queries), int(batch_size))
-    with torch.inference_mode():
-        for s in tqdm(starts, desc="refine", disable=not progress, unit="batch"):
-            q = queries[s: s + int(batch_size)]
-            b = build_batch(cloud, q, cfg.n_patch, cfg.n_sample, rng=rng, n_point_init=net.n_point_init())
-            out = net(torch.from_numpy(b["patch"]), torch.from_numpy(b["sample"]), torch.from_numpy(b["init"]),
-                      torch.from_numpy(b["point_init"]) if "point_init" in b else None)
-            frame = b["frame"]
-            n_q = np.einsum("bij,bj->bi", frame, out["normal"].double().numpy())
-            c_q = (torch.sigmoid(out["logit_pos"]) - torch.sigmoid(out["logit_neg"])).abs().double().numpy()
-            # sign decision of each patch relative to the initial normal of its query
-            flip_q = np.where((n_q * init[q]).sum(axis=1) < 0, -1.0, 1.0)
-            if cfg.patch_to_patch:
-                idx = b["index"][:, :m]
-                pn = np.einsum("bij,bkj->bki", frame, out["point_normals"].double().numpy())
-                idx = np.concatenate([q[:, None], idx], axis=1)
-                pn = np.concatenate([n_q[:, None, :], pn], axis=1)
-                w = np.broadcast_to(np.concatenate([[1.0], w_rank]), idx.shape)
-            else:
-                idx, pn, w = q[:, None], n_q[:, None, :], np.ones((len(q), 1))
-            # align every prediction with its point's initial normal, then accumulate
-            side = np.where((pn * init[idx]).sum(axis=2) < 0, -1.0, 1.0)
-            flat, wf = idx.ravel(), (w * side).ravel()
-            for a in range(3):
-                acc[:, a] += np.bincount(flat, weights=(pn[:, :, a]).ravel() * wf, minlength=n)
-            wsum += np.bincount(flat, weights=w.ravel(), minlength=n)
-            vote += np.bincount(flat, weights=(w * flip_q[:, None]).ravel(), minlength=n)
-            conf_acc += np.bincount(flat, weights=(w * c_q[:, None]).ravel(), minlength=n)
+
+    def run(queries):
+        with torch.inference_mode():
+            for s in tqdm(range(0, len(queries), int(batch_size)), desc="refine", disable=not progress, unit="batch"):
+                q = queries[s: s + int(batch_size)]
+                b = build_batch(cloud, q, cfg.n_patch, cfg.n_sample, rng=rng, n_point_init=net.n_point_init())
+                out = net(torch.from_numpy(b["patch"]), torch.from_numpy(b["sample"]), torch.from_numpy(b["init"]),
+                          torch.from_numpy(b["point_init"]) if "point_init" in b else None)
+                frame = b["frame"]
+                n_q = np.einsum("bij,bj->bi", frame, out["normal"].double().numpy())
+                c_q = (torch.sigmoid(out["logit_pos"]) - torch.sigmoid(out["logit_neg"])).abs().double().numpy()
+                # sign decision of each patch relative to the initial normal of its query
+                flip_q = np.where((n_q * init[q]).sum(axis=1) < 0, -1.0, 1.0)
+                if cfg.patch_to_patch:
+                    idx = b["index"][:, :m]
+                    pn = np.einsum("bij,bkj->bki", frame, out["point_normals"].double().numpy())
+                    idx = np.concatenate([q[:, None], idx], axis=1)
+                    pn = np.concatenate([n_q[:, None, :], pn], axis=1)
+                    w = np.broadcast_to(np.concatenate([[1.0], w_rank]), idx.shape)
+                else:
+                    idx, pn, w = q[:, None], n_q[:, None, :], np.ones((len(q), 1))
+                # align every prediction with its point's initial normal, then accumulate
+                side = np.where((pn * init[idx]).sum(axis=2) < 0, -1.0, 1.0)
+                flat, wf = idx.ravel(), (w * side).ravel()
+                for a in range(3):
+                    acc[:, a] += np.bincount(flat, weights=(pn[:, :, a]).ravel() * wf, minlength=n)
+                wsum[:] += np.bincount(flat, weights=w.ravel(), minlength=n)
+                vote[:] += np.bincount(flat, weights=(w * (flip_q * c_q)[:, None]).ravel(), minlength=n)
+                conf_acc[:] += np.bincount(flat, weights=(w * c_q[:, None]).ravel(), minlength=n)
+
+    run(queries)
+    missing = np.flatnonzero(wsum == 0)
+    if missing.size:  # ties among equidistant neighbours (duplicates, grids) can leave points uncovered
+        run(missing)
     norm = np.linalg.norm(acc, axis=1)
     if not np.all(wsum > 0) or not np.all(norm > 0):  # cannot happen: every point is covered
         raise RuntimeError("internal error: a point received no prediction")
-    sign = np.where(vote < 0, -1.0, 1.0)
+    vote = vote / wsum
+    if parts:
+        return acc / norm[:, None], vote, conf_acc / wsum
+    sign = np.where(vote < -flip_margin, -1.0, 1.0)
     normals = acc / norm[:, None] * sign[:, None]
-    conf = np.clip(conf_acc / wsum * np.abs(vote) / wsum, 0.0, 1.0)
+    conf = np.clip(np.abs(vote), 0.0, 1.0)
     return normals, conf
 
 

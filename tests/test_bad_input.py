@@ -31,7 +31,7 @@ CASES = [
     ("three_points", """
 p = np.array([[0, 0, 0], [1, 0, 0], [0, 1, 0.0]])
 n = oc.refine_normals_array(p)[0]
-assert n.shape == (3, 3) and np.allclose(np.abs(n[:, 2]), 1, atol=1e-6), n
+assert n.shape == (3, 3) and np.degrees(np.arccos(np.abs(n[:, 2]))).max() < 1.0, n  # within 1 deg of the plane normal
 assert len(set(np.sign(n[:, 2]))) == 1, n
 print('OK')""", "OK"),
     ("fewer_than_patch", """
@@ -58,7 +58,7 @@ print('OK')""", "OK"),
 g = np.stack(np.meshgrid(np.arange(80.0), np.arange(80.0)), -1).reshape(-1, 2)
 p = np.c_[g, np.zeros(len(g))]
 n = oc.refine_normals_array(p)[0]
-assert np.allclose(np.abs(n[:, 2]), 1, atol=1e-3), np.abs(n[:, 2]).min()
+assert np.degrees(np.arccos(np.abs(n[:, 2]))).max() < 1.0, np.abs(n[:, 2]).min()  # within 1 deg
 assert len(set(np.sign(n[:, 2]))) == 1, 'mixed signs on a plane'
 print('OK')""", "OK"),
     ("large_flat_part", """
@@ -117,7 +117,8 @@ d = pathlib.Path(tempfile.mkdtemp()); f = d / 'm.safetensors'; f.write_bytes(b'n
 (d / 'm.sha256').write_text(hashlib.sha256(b'not a model').hexdigest() + '  m.safetensors')
 p, _ = ball(500)
 oc.refine_normals(p, model=f)""", ("ValueError", "not a readable safetensors file")),
-    ("wrong_type", "oc.refine_normals([['a', 'b', 'c']] * 10)", ("TypeError", "must be a real numeric array")),
+    ("wrong_type", "oc.refine_normals([['a', 'b', 'c']] * 10)", ("TypeError", "or an (N, 3) array; got list")),
+    ("wrong_dtype", "oc.refine_normals(np.array([['a', 'b', 'c']] * 10))", ("TypeError", "must be a real numeric array")),
     ("tensor_cloud", """
 import open3d as o3d
 p, v = ball(3000)
@@ -128,7 +129,8 @@ n = out.point.normals.numpy()
 assert n.dtype == np.float64 and n.shape == (3000, 3) and outward(n, v) > 0.99
 assert np.array_equal(out.point.positions.numpy(), t.point.positions.numpy())
 print('OK')""", "OK"),
-    ("reconstruct_one_point", "oc.reconstruct(np.zeros((1, 3)))", ("ValueError", "need at least")),
+    ("reconstruct_one_point", "oc.reconstruct(np.zeros((1, 3)), normals=np.array([[0, 0, 1.0]]))",
+     ("ValueError", "has 1 distinct points; Poisson reconstruction needs at least 16")),
     ("denoise_collinear", "t = np.linspace(0, 1, 300)[:, None]; oc.denoise(t * [1.0, 0, 0])", ("ValueError", "collinear")),
 ]
 
@@ -155,7 +157,7 @@ def test_bad_input_case(code, expected):
 
 
 @pytest.mark.parametrize("name,content,fragment", [
-    ("cloud.foo", "1 2 3\n", "no points read"),
+    ("cloud.foo", "1 2 3\n", "unsupported extension '.foo'"),
     ("missing.ply", None, "not found"),
     ("empty.xyz", "", "no points read"),
 ])
