@@ -9,7 +9,7 @@ from ocmg_o3d import losses, protocol
 from ocmg_o3d.checkpoint import load_checkpoint, load_weights, save_weights
 from ocmg_o3d.initializer import estimate_initial_normals
 from ocmg_o3d.local_features import AttentionalFeatureFusion, LocalFeatureExtraction
-from ocmg_o3d.network import CPU, PAPER, OCMGNet, config_from_dict, count_parameters
+from ocmg_o3d.network import CPU, CPU_P2P_RES, PAPER, OCMGNet, config_from_dict, count_parameters
 from ocmg_o3d.patches import build_batch, pca_frames, prepare_cloud
 from ocmg_o3d.qstn import QSTN, quaternion_to_matrix
 from ocmg_o3d.refine import NoModelError, refine_normals, refine_normals_array
@@ -341,4 +341,4 @@ def test_training_from_pcpnet_folder_and_cli(tmp_path):
     assert (tmp_path / "run" / "model.safetensors").is_file() and (tmp_path / "run" / "model.sha256").is_file()
     log = (tmp_path / "run" / "log.jsonl").read_text()
     assert "val_rmse_net_u" in log
-    assert load_weights(tmp_path / "run" / "model.safetensors").config == CPU
+    assert load_weights(tmp_path / "run" / "model.safetensors").config == CPU_P2P_RES  # the CLI default
