@@ -45,7 +45,7 @@ def test_accuracy_and_orientation_on_analytic_shapes(name, variant, max_rmse, ma
 def test_k_grows_with_noise():
     ks = [_score("sphere_analytic", v, n=10_000)[2].k for v in ("clean", "med", "high")]
     assert ks[0] < ks[1] < ks[2], f"k should grow with noise, got {ks}"
-    assert choose_k(0.0, 1000) == 12 and choose_k(1.0, 10**6) == 384 and choose_k(0.5, 50) == 50
+    assert choose_k(0.0, 1000) == 12 and choose_k(1.0, 10**6) == 384 and choose_k(0.5, 50) == 12 and choose_k(0.5, 1000) == 200  # at most a fifth of a small cloud
 
 
 def test_noise_statistic_is_scale_invariant():
