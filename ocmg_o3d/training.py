@@ -264,7 +264,8 @@ def train(clouds, out_dir, settings: TrainSettings, *, val_clouds=(), resume: bo
             break
     bar.close()
     finished = step >= settings.steps
-    if finished and val_clouds:
+    validated_last = bool(settings.val_every) and step % settings.val_every == 0 and "val_rmse_net_u" in val
+    if finished and val_clouds and not validated_last:  # the loop may have validated this very step
         val = _validate(net, val_clouds, settings, device)
     checkpoint()
     log.close()
