@@ -157,6 +157,12 @@ def _train(a) -> int:
 
     from . import protocol, training
 
+    if a.threads is not None:
+        if a.threads < 1:
+            raise ValueError(f"--threads must be >= 1; got {a.threads}")
+        import torch
+
+        torch.set_num_threads(a.threads)
     variants = tuple(a.variants.split(","))
     if a.data.startswith("pcpnet:"):
         names_all = None
@@ -274,6 +280,9 @@ def _parser() -> argparse.ArgumentParser:
     t.add_argument("--resume", action="store_true")
     t.add_argument("--device", default="cpu", choices=["cpu", "cuda"])
     t.add_argument("--cache", default=None, help="folder caching initial normals of the training clouds")
+    t.add_argument("--threads", type=int, default=None,
+                   help="torch CPU threads (default: torch's choice). A resumed run reproduces an uninterrupted "
+                        "one bit for bit only with the same thread count")
     t.set_defaults(func=_train)
     g = sub.add_parser("gallery", help="render result pictures headless (OffscreenRenderer)")
     g.add_argument("--out", default="gallery")

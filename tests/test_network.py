@@ -286,14 +286,19 @@ def test_resume_after_kill_matches_uninterrupted(tmp_path):
 
 
 def test_resume_after_kill_9(tmp_path):
-    """Kill a training process hard after a checkpoint, resume it, compare with an uninterrupted run."""
+    """Kill a training process hard after a checkpoint, resume it, compare with an uninterrupted run.
+
+    All runs use one torch thread: a different thread count changes the float summation order, and 12 steps
+    of Adam amplify that to ~0.3 in BatchNorm running means (measured, 1 vs 2 threads), which is not a resume
+    bug. CI once failed with 0.16 when the runs were left at torch's default thread count.
+    """
     import subprocess
     import sys
     import time
 
     args = [sys.executable, "-m", "ocmg_o3d", "train", "--data", "analytic", "--val-names", "torus_analytic",
             "--variants", "clean,med", "--points", "1500", "--steps", "12", "--batch-size", "8",
-            "--val-every", "0", "--checkpoint-minutes", "0", "--cache", str(tmp_path / "cache")]
+            "--val-every", "0", "--checkpoint-minutes", "0", "--cache", str(tmp_path / "cache"), "--threads", "1"]
     full = subprocess.run(args + ["--out", str(tmp_path / "full")], capture_output=True, text=True, timeout=600)
     assert full.returncode == 0, full.stderr[-2000:]
     proc = subprocess.Popen(args + ["--out", str(tmp_path / "killed")], stdout=subprocess.DEVNULL,
@@ -313,8 +318,8 @@ def test_resume_after_kill_9(tmp_path):
     assert res.returncode == 0, res.stderr[-2000:]
     a = load_weights(tmp_path / "full" / "model.safetensors").state_dict()
     b = load_weights(tmp_path / "killed" / "model.safetensors").state_dict()
-    worst = max(float((a[k].double() - b[k].double()).abs().max()) for k in a)
-    assert worst <= 1e-6, f"resumed after kill at step {killed_at}: differs by {worst:.2e}"
+    worst, key = max((float((a[k].double() - b[k].double()).abs().max()), k) for k in a)
+    assert worst <= 1e-6, f"resumed after kill at step {killed_at}: {key} differs by {worst:.2e}"
 
 
 def test_training_from_pcpnet_folder_and_cli(tmp_path):
