@@ -10,7 +10,7 @@ from __future__ import annotations
 import torch
 from torch import nn
 
-__all__ = ["knn", "gather", "mlp1d", "mlp2d", "ResBlock1d", "mlp_fc"]
+__all__ = ["knn", "gather", "mlp1d", "mlp2d", "ResBlock1d", "mlp_fc", "fuse_batchnorm", "PointwiseMatmul", "convs_to_matmul"]
 
 
 def knn(queries: torch.Tensor, points: torch.Tensor, k: int) -> torch.Tensor:
@@ -78,3 +78,66 @@ class ResBlock1d(nn.Module):
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
         return self.act(self.body(x) + self.short(x))
+
+
+def fuse_batchnorm(module: nn.Module) -> nn.Module:
+    """Fold every BatchNorm that directly follows a 1x1 conv or linear layer into it, in place.
+
+    In eval mode, BatchNorm is a per-channel affine map, so ``bn(conv(x))``
+    equals one conv with scaled weights and a shifted bias (to float rounding:
+    about 1e-4 degrees on the predicted normals, measured). Saves the separate
+    BatchNorm pass at inference. Only for a module in eval mode; returns it.
+    """
+    from torch.nn.utils.fusion import fuse_conv_bn_eval, fuse_linear_bn_eval
+
+    if module.training:
+        raise ValueError("fuse_batchnorm needs a module in eval mode (it folds the running statistics)")
+    for seq in module.modules():
+        if not isinstance(seq, nn.Sequential):
+            continue
+        items = list(seq._modules.items())
+        for (name_a, a), (name_b, b) in zip(items[:-1], items[1:]):
+            if not isinstance(b, (nn.BatchNorm1d, nn.BatchNorm2d)) or not b.track_running_stats:
+                continue
+            if isinstance(a, (nn.Conv1d, nn.Conv2d)):
+                seq._modules[name_a] = fuse_conv_bn_eval(a, b)
+            elif isinstance(a, nn.Linear):
+                seq._modules[name_a] = fuse_linear_bn_eval(a, b)
+            else:
+                continue
+            seq._modules[name_b] = nn.Identity()
+    return module
+
+
+class PointwiseMatmul(nn.Module):
+    """A 1x1 convolution as one batched matmul: ``(B, C_in, *S) -> (B, C_out, *S)``.
+
+    Same arithmetic as ``nn.Conv1d/Conv2d(C_in, C_out, 1)``, but on this
+    project's CPU torch's oneDNN path for 1x1 convolutions ran 1.4-10x slower
+    than ``torch.matmul`` at the network's shapes (e.g. 64 -> 64 channels on
+    32 x 128 x 16 edges: 17.6 ms vs 3.2 ms, measured), so inference swaps them.
+    """
+
+    def __init__(self, conv: nn.Module):
+        super().__init__()
+        self.weight = nn.Parameter(conv.weight.detach().reshape(conv.out_channels, conv.in_channels).clone(),
+                                   requires_grad=False)
+        self.bias = None if conv.bias is None else nn.Parameter(conv.bias.detach().clone(), requires_grad=False)
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        b, c = x.shape[:2]
+        y = torch.matmul(self.weight, x.reshape(b, c, -1))
+        if self.bias is not None:
+            y.add_(self.bias.view(1, -1, 1))
+        return y.reshape(b, -1, *x.shape[2:])
+
+
+def convs_to_matmul(module: nn.Module) -> nn.Module:
+    """Replace every 1x1, stride-1, ungrouped Conv1d/Conv2d in ``module`` by :class:`PointwiseMatmul`, in place."""
+    for parent in module.modules():
+        for name, child in list(parent._modules.items()):
+            if (isinstance(child, (nn.Conv1d, nn.Conv2d)) and all(k == 1 for k in child.kernel_size)
+                    and all(st == 1 for st in child.stride) and child.groups == 1
+                    and all(p == 0 for p in child.padding) and all(d == 1 for d in child.dilation)):
+                parent._modules[name] = PointwiseMatmul(child)
+    return module

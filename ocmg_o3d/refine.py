@@ -46,6 +46,23 @@ def _resolve_model(model):
 #: query selection keeps free around each query; ``None``: every point is a query.
 MODES = {"fast": 1.0, "balanced": 0.5, "accurate": None}
 
+#: Query patches per forward pass. Small batches keep the per-edge features in cache: on this
+#: project's 2-core machine 32 ran a 50K cloud 2.1x faster than 256 (BENCHMARKS.md section 5).
+DEFAULT_BATCH = 32
+
+#: Arithmetic of the network at inference: ``float32``, or ``bfloat16`` (torch CPU autocast; fast on
+#: CPUs with AMX / AVX512-BF16, slow elsewhere; about 0.05 degrees mean change of the normals).
+PRECISIONS = ("float32", "bfloat16")
+
+
+def _inference_net(net):
+    """A private eval-mode copy of ``net``: BatchNorm folded into the layers before it, 1x1 convs as matmuls."""
+    import copy
+
+    from ._nn import convs_to_matmul, fuse_batchnorm
+
+    return convs_to_matmul(fuse_batchnorm(copy.deepcopy(net).eval()))
+
 
 def select_queries(points: np.ndarray, k: int, *, seed: int = 0, tree=None) -> np.ndarray:
     """Query points whose ``k``-nearest-neighbour sets cover the cloud.
@@ -93,9 +110,9 @@ def select_queries(points: np.ndarray, k: int, *, seed: int = 0, tree=None) -> n
 FLIP_MARGIN = 1.0
 
 
-def refine_normals_array(points, *, init=None, model=None, mode: str = "fast", batch_size: int = 256,
+def refine_normals_array(points, *, init=None, model=None, mode: str = "fast", batch_size: int = DEFAULT_BATCH,
                          seed: int = 0, flip_margin: float = FLIP_MARGIN, max_tile_points: int | None = 500_000,
-                         progress: bool = False):
+                         precision: str = "float32", progress: bool = False):
     """Refine oriented normals of an ``(N, 3)`` array.
 
     Parameters
@@ -105,7 +122,8 @@ def refine_normals_array(points, *, init=None, model=None, mode: str = "fast", b
         Initial oriented normals from any method; default: the data-driven
         PCA + MST initialiser. NaN, Inf or zero rows raise ``ValueError``.
     model : OCMGNet or path, optional
-        Default: the shipped CPU model.
+        Default: the shipped CPU model. Not modified (inference runs on an
+        eval-mode copy with BatchNorm folded into the preceding layers).
     mode : {"fast", "balanced", "accurate"}, default "fast"
         For a patch-to-patch model, how many query patches to run:
         ``fast`` spaces queries one kept-neighbourhood apart (about
@@ -114,8 +132,9 @@ def refine_normals_array(points, *, init=None, model=None, mode: str = "fast", b
         the predictions of all patches it is kept in, its sign the weighted
         vote of those patches' sign decisions (relative to its initial
         normal). A one-normal-per-query model always runs every point.
-    batch_size : int, default 256
-        Query points per forward pass.
+    batch_size : int, default :data:`DEFAULT_BATCH` (32)
+        Query patches per forward pass; the result does not depend on it
+        beyond float rounding (< 1e-5 degrees measured).
     seed : int, default 0
         Seeds query selection, the global subsample draws and the initialiser.
     flip_margin : float, default :data:`FLIP_MARGIN`
@@ -129,6 +148,9 @@ def refine_normals_array(points, *, init=None, model=None, mode: str = "fast", b
         :mod:`ocmg_o3d.tiling`); this bounds memory. ``None``: never tile.
         Tiling changes the result only near borders and through the global
         subsample ``D``, which is then drawn from the tile.
+    precision : {"float32", "bfloat16"}, default "float32"
+        Arithmetic of the network; ``bfloat16`` uses torch's CPU autocast
+        (see :data:`PRECISIONS`).
     progress : bool, default False
         Show a tqdm bar.
 
@@ -151,27 +173,31 @@ def refine_normals_array(points, *, init=None, model=None, mode: str = "fast", b
         raise ValueError(f"flip_margin must be in [0, 1]; got {flip_margin!r}")
     if max_tile_points is not None and (int(max_tile_points) != max_tile_points or max_tile_points < 1000):
         raise ValueError(f"max_tile_points must be None or an integer >= 1000; got {max_tile_points!r}")
+    if precision not in PRECISIONS:
+        raise ValueError(f"precision must be one of {PRECISIONS}; got {precision!r}")
     pts = as_points(points, min_points=3)
     check_spans_plane(pts)
-    net = _resolve_model(model)
+    net = _inference_net(_resolve_model(model))
     if init is not None:
         init = as_normals(init, len(pts), name="init")
     if max_tile_points is None or len(pts) <= max_tile_points:
-        return _refine_cloud(pts, init, net, mode, int(batch_size), seed, float(flip_margin), progress)
+        return _refine_cloud(pts, init, net, mode, int(batch_size), seed, float(flip_margin), progress,
+                             precision=precision)
     from .tiling import patch_margin, process_in_tiles
 
     margin = patch_margin(pts, net.config.n_patch, seed=seed)
 
     def one_tile(p, idx):
         return _refine_cloud(p, None if init is None else init[idx], net, mode, int(batch_size), seed,
-                             float(flip_margin), False)
+                             float(flip_margin), False, precision=precision)
 
     normals, conf, _ = process_in_tiles(pts, one_tile, max_points=int(max_tile_points), margin=margin,
                                         progress=progress)
     return normals, conf
 
 
-def _refine_cloud(pts, init, net, mode, batch_size, seed, flip_margin, progress, *, parts: bool = False):
+def _refine_cloud(pts, init, net, mode, batch_size, seed, flip_margin, progress, *, parts: bool = False,
+                  precision: str = "float32"):
     """:func:`refine_normals_array` on one validated cloud (or tile).
 
     With ``parts``: ``(normals aligned with init (N,3), confidence-weighted vote (N,), confidence (N,))``
@@ -205,14 +231,15 @@ def _refine_cloud(pts, init, net, mode, batch_size, seed, flip_margin, progress,
     net.eval()
 
     def run(queries):
-        with torch.inference_mode():
+        autocast = torch.autocast("cpu", dtype=torch.bfloat16, enabled=precision == "bfloat16")
+        with torch.inference_mode(), autocast:
             for s in tqdm(range(0, len(queries), int(batch_size)), desc="refine", disable=not progress, unit="batch"):
                 q = queries[s: s + int(batch_size)]
                 b = build_batch(cloud, q, cfg.n_patch, cfg.n_sample, rng=rng, n_point_init=net.n_point_init())
                 out = net(torch.from_numpy(b["patch"]), torch.from_numpy(b["sample"]), torch.from_numpy(b["init"]),
                           torch.from_numpy(b["point_init"]) if "point_init" in b else None)
                 frame = b["frame"]
-                n_q = np.einsum("bij,bj->bi", frame, out["normal"].double().numpy())
+                n_q = np.einsum("bij,bj->bi", frame, out["normal"].double().numpy())  # double(): bf16 -> f64
                 c_q = (torch.sigmoid(out["logit_pos"]) - torch.sigmoid(out["logit_neg"])).abs().double().numpy()
                 # sign decision of each patch relative to the initial normal of its query
                 flip_q = np.where((n_q * init[q]).sum(axis=1) < 0, -1.0, 1.0)
@@ -249,8 +276,8 @@ def _refine_cloud(pts, init, net, mode, batch_size, seed, flip_margin, progress,
     return normals, conf
 
 
-def refine_normals(pcd, *, init=None, model=None, mode: str = "fast", batch_size: int = 256, seed: int = 0,
-                   return_confidence: bool = False, progress: bool = False):
+def refine_normals(pcd, *, init=None, model=None, mode: str = "fast", batch_size: int = DEFAULT_BATCH, seed: int = 0,
+                   precision: str = "float32", return_confidence: bool = False, progress: bool = False):
     """Refined oriented normals for an Open3D cloud (OCMG-Net).
 
     Parameters
@@ -262,7 +289,7 @@ def refine_normals(pcd, *, init=None, model=None, mode: str = "fast", batch_size
         ``pcd``, or ``None`` for the built-in PCA + MST initialiser.
     model : OCMGNet or path, optional
         Default: the shipped CPU model (``ocmg_o3d/weights``).
-    mode, batch_size, seed, progress
+    mode, batch_size, seed, precision, progress
         See :func:`refine_normals_array`.
     return_confidence : bool, default False
         Also return the per-point orientation confidence ``(N,) float64``.
@@ -284,6 +311,6 @@ def refine_normals(pcd, *, init=None, model=None, mode: str = "fast", batch_size
         if init is None:
             raise ValueError("init='cloud' but pcd has no normals")
     normals, conf = refine_normals_array(pts, init=init, model=model, mode=mode, batch_size=batch_size,
-                                         seed=seed, progress=progress)
+                                         seed=seed, precision=precision, progress=progress)
     out = with_normals(pcd, normals)
     return (out, conf) if return_confidence else out

@@ -29,14 +29,14 @@ def main(argv=None) -> int:
     a = ap.parse_args(argv)
 
     from ocmg_o3d import metrics, training
-    from ocmg_o3d.refine import _refine_cloud, _resolve_model
+    from ocmg_o3d.refine import DEFAULT_BATCH, _inference_net, _refine_cloud, _resolve_model
 
-    net = _resolve_model(a.model)
+    net = _inference_net(_resolve_model(a.model))
     clouds = training.load_training_clouds("train", names=a.names.split(","), variants=a.variants.split(","),
                                            n_points=a.points, seed=a.seed, cache_dir=a.cache)
     rows = []
     for c in clouds:
-        n, vote, _ = _refine_cloud(c.points, c.init, net, "fast", 256, a.seed, 0.0, True, parts=True)
+        n, vote, _ = _refine_cloud(c.points, c.init, net, "fast", DEFAULT_BATCH, a.seed, 0.0, True, parts=True)
         sub = np.random.default_rng(0).choice(len(c.points), size=min(5000, len(c.points)), replace=False)
         r_init = metrics.rmse(metrics.angle_errors(c.init[sub], c.target[sub], oriented=True))
         r_u = metrics.rmse(metrics.angle_errors(n[sub], c.target[sub], oriented=False))

@@ -347,3 +347,36 @@ def test_training_from_pcpnet_folder_and_cli(tmp_path):
     log = (tmp_path / "run" / "log.jsonl").read_text()
     assert "val_rmse_net_u" in log
     assert load_weights(tmp_path / "run" / "model.safetensors").config == CPU_P2P_RES  # the CLI default
+
+
+def test_inference_copy_matches_the_network():
+    """BatchNorm folding + 1x1 convs as matmuls change the outputs only by float rounding; the model is untouched."""
+    from ocmg_o3d._nn import PointwiseMatmul
+    from ocmg_o3d.refine import _inference_net
+
+    torch.manual_seed(0)
+    net = OCMGNet(CPU)
+    with torch.no_grad():  # non-trivial running statistics, as after training
+        for m in net.modules():
+            if isinstance(m, (torch.nn.BatchNorm1d, torch.nn.BatchNorm2d)):
+                m.running_mean.uniform_(-0.5, 0.5)
+                m.running_var.uniform_(0.5, 2.0)
+                m.weight.uniform_(0.5, 1.5)
+                m.bias.uniform_(-0.2, 0.2)
+    net.train()
+    before = {k: v.clone() for k, v in net.state_dict().items()}
+    fast = _inference_net(net)
+    assert net.training, "the caller's model was switched to eval mode"
+    assert all(torch.equal(before[k], v) for k, v in net.state_dict().items()), "the caller's model was modified"
+    assert not any(isinstance(m, (torch.nn.BatchNorm1d, torch.nn.BatchNorm2d)) for m in fast.modules())
+    assert any(isinstance(m, PointwiseMatmul) for m in fast.modules())
+    rng = np.random.default_rng(0)
+    patch = torch.from_numpy(rng.normal(size=(4, CPU.n_patch, 3)).astype(np.float32)) * 0.1
+    sample = torch.from_numpy(rng.normal(size=(4, CPU.n_sample, 3)).astype(np.float32)) * 0.3
+    init = torch.nn.functional.normalize(torch.from_numpy(rng.normal(size=(4, 3)).astype(np.float32)), dim=1)
+    net.eval()
+    with torch.no_grad():
+        a, b = net(patch, sample, init), fast(patch, sample, init)
+    for key in ("normal", "logit_pos", "logit_neg"):
+        worst = float((a[key] - b[key]).abs().max())
+        assert worst <= 1e-4, f"{key}: inference copy differs by {worst:.2e} (tolerance 1e-4)"
