@@ -283,6 +283,30 @@ def plot_pgp(angles, estimators, path) -> None:
     plt.close(fig)
 
 
+def report_markdown(rows, estimators, variants=protocol.VARIANTS, *, baseline: str = "") -> str:
+    """The full benchmark report: tables, ratios to ``baseline``, refinement regressions, per-shape errors."""
+    md = render_markdown(rows, estimators, variants)
+    if baseline:
+        md += "\n\nRatios to the baseline (6-variant averages; seconds per 100K):\n\n"
+        md += ratios_markdown(rows, estimators, baseline, variants)
+    pairs = [(e, e.split("@", 1)[1] if "@" in e else "init") for e in estimators if e.startswith("ocmg")]
+    pairs = [(e, r) for e, r in pairs if r in estimators]
+    if pairs:
+        md += "\n\nClouds the refinement made worse:\n\n" + regressions_markdown(rows, pairs)
+    md += "\n\nPer-shape oriented RMSE (mean over variants):\n\n" + per_shape_markdown(rows, estimators)
+    return md
+
+
+def load_results(paths) -> list:
+    """Rows of one or more ``results.json`` files; a later file's row replaces an earlier one's for the
+    same (estimator, shape, variant)."""
+    merged = {}
+    for p in paths:
+        for r in json.loads(Path(p).read_text()):
+            merged[(r["estimator"], r["shape"], r["variant"])] = r
+    return list(merged.values())
+
+
 def save_results(rows, path) -> None:
     """Write the raw rows as JSON (tables can be re-rendered from it)."""
     Path(path).write_text(json.dumps(rows, indent=0))

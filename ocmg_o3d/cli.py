@@ -69,7 +69,8 @@ def _refine(a) -> int:
     pcd = read_cloud(a.input)
     init = "cloud" if a.init == "cloud" else None
     t0 = time.perf_counter()
-    res, conf = refine_normals(pcd, init=init, model=a.model, mode=a.mode, seed=a.seed, return_confidence=True,
+    res, conf = refine_normals(pcd, init=init, model=a.model, mode=a.mode, seed=a.seed, precision=a.precision,
+                               return_confidence=True,
                                progress=True)
     dt = time.perf_counter() - t0
     if a.save_confidence:
@@ -126,29 +127,27 @@ def _denoise(a) -> int:
 def _bench(a) -> int:
     from . import bench, protocol
 
-    shapes = protocol.list_shapes(a.shapes, names=a.names.split(",") if a.names else None)
-    if a.limit:
-        shapes = shapes[: a.limit]
     ests = a.estimators.split(",")
     variants = a.variants.split(",")
-    rows, angles = bench.run_benchmark(shapes, ests, variants=variants, n_points=a.points, seed=a.seed,
-                                       jobs=a.jobs, model=a.model)
     out = Path(a.out)
+    if a.from_results:  # re-render saved rows (e.g. a split run in several parts); nothing is run
+        rows, angles = bench.load_results(a.from_results.split(",")), None
+    else:
+        shapes = protocol.list_shapes(a.shapes, names=a.names.split(",") if a.names else None)
+        if a.limit:
+            shapes = shapes[: a.limit]
+        rows, angles = bench.run_benchmark(shapes, ests, variants=variants, n_points=a.points, seed=a.seed,
+                                           jobs=a.jobs, model=a.model)
     out.mkdir(parents=True, exist_ok=True)
     bench.save_results(rows, out / "results.json")
-    md = bench.render_markdown(rows, ests, variants)
-    if a.baseline:
-        md += "\n\nRatios to the baseline (6-variant averages; seconds per 100K):\n\n"
-        md += bench.ratios_markdown(rows, ests, a.baseline, variants)
-    pairs = [(e, e.split("@", 1)[1] if "@" in e else "init") for e in ests if e.startswith("ocmg")]
-    pairs = [(e, r) for e, r in pairs if r in ests]
-    if pairs:
-        md += "\n\nClouds the refinement made worse:\n\n" + bench.regressions_markdown(rows, pairs)
-    md += "\n\nPer-shape oriented RMSE (mean over variants):\n\n" + bench.per_shape_markdown(rows, ests)
+    md = bench.report_markdown(rows, ests, variants, baseline=a.baseline)
     (out / "bench.md").write_text(md + "\n")
-    bench.plot_pgp(angles, ests, out / "pgp.png")
+    written = [out / "bench.md", out / "results.json"]
+    if angles is not None:
+        bench.plot_pgp(angles, ests, out / "pgp.png")
+        written.append(out / "pgp.png")
     print(md)
-    print(f"\nwrote {out / 'bench.md'}, {out / 'pgp.png'}, {out / 'results.json'}")
+    print("\nwrote " + ", ".join(map(str, written)))
     return 0
 
 
@@ -223,6 +222,8 @@ def _parser() -> argparse.ArgumentParser:
     r.add_argument("--init", default="initial", choices=["initial", "cloud"],
                    help="start from the built-in initialiser or from the normals stored in the input")
     r.add_argument("--mode", default="fast", choices=["fast", "balanced", "accurate"])
+    r.add_argument("--precision", default="float32", choices=["float32", "bfloat16"],
+                   help="network arithmetic (bfloat16: CPU autocast, for CPUs with AMX/AVX512-BF16)")
     r.add_argument("--model", default=None, help="weights file (default: the shipped model)")
     r.add_argument("--seed", type=int, default=0)
     r.add_argument("--save-confidence", action="store_true",
@@ -261,6 +262,9 @@ def _parser() -> argparse.ArgumentParser:
     b.add_argument("--model", default=None, help="weights for the ocmg estimators (default: shipped)")
     b.add_argument("--baseline", default="", help="estimator the others are given as ratios to")
     b.add_argument("--out", default="out/bench")
+    b.add_argument("--from-results", default="",
+                   help="comma-separated results.json files of earlier runs: merge and re-render their tables "
+                        "(no PGP plot) instead of running")
     b.set_defaults(func=_bench)
     t = sub.add_parser("train", help="train OCMG-Net (resumable)")
     t.add_argument("--data", default="train", help="train | analytic | FOLDER[:split] | pcpnet:FOLDER:LIST")

@@ -277,7 +277,8 @@ def _refine_cloud(pts, init, net, mode, batch_size, seed, flip_margin, progress,
 
 
 def refine_normals(pcd, *, init=None, model=None, mode: str = "fast", batch_size: int = DEFAULT_BATCH, seed: int = 0,
-                   precision: str = "float32", return_confidence: bool = False, progress: bool = False):
+                   max_tile_points: int | None = 500_000, precision: str = "float32",
+                   return_confidence: bool = False, progress: bool = False):
     """Refined oriented normals for an Open3D cloud (OCMG-Net).
 
     Parameters
@@ -289,7 +290,7 @@ def refine_normals(pcd, *, init=None, model=None, mode: str = "fast", batch_size
         ``pcd``, or ``None`` for the built-in PCA + MST initialiser.
     model : OCMGNet or path, optional
         Default: the shipped CPU model (``ocmg_o3d/weights``).
-    mode, batch_size, seed, precision, progress
+    mode, batch_size, seed, max_tile_points, precision, progress
         See :func:`refine_normals_array`.
     return_confidence : bool, default False
         Also return the per-point orientation confidence ``(N,) float64``.
@@ -311,6 +312,7 @@ def refine_normals(pcd, *, init=None, model=None, mode: str = "fast", batch_size
         if init is None:
             raise ValueError("init='cloud' but pcd has no normals")
     normals, conf = refine_normals_array(pts, init=init, model=model, mode=mode, batch_size=batch_size,
-                                         seed=seed, precision=precision, progress=progress)
+                                         seed=seed, max_tile_points=max_tile_points, precision=precision,
+                                         progress=progress)
     out = with_normals(pcd, normals)
     return (out, conf) if return_confidence else out

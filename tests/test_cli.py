@@ -23,6 +23,23 @@ def test_bench_writes_table_plot_and_results(tmp_path):
     assert png[:8] == b"\x89PNG\r\n\x1a\n" and len(png) > 10_000
 
 
+def test_bench_from_results_merges_split_runs(tmp_path):
+    """A benchmark split over two runs re-renders as one table equal to the parts' rows."""
+    common = ["--shapes", "analytic", "--variants", "clean", "--points", "2000", "--estimators", "o3d-k30,init"]
+    for name in ("sphere_analytic", "torus_analytic"):
+        r = run("bench", *common, "--names", name, "--out", str(tmp_path / name))
+        assert r.returncode == 0, r.stderr[-3000:]
+    parts = [str(tmp_path / n / "results.json") for n in ("sphere_analytic", "torus_analytic")]
+    r = run("bench", *common, "--from-results", ",".join(parts), "--out", str(tmp_path / "merged"))
+    assert r.returncode == 0, r.stderr[-3000:]
+    merged = json.loads((tmp_path / "merged" / "results.json").read_text())
+    want = [row for p in parts for row in json.loads(open(p).read())]
+    key = lambda row: (row["estimator"], row["shape"], row["variant"])  # noqa: E731
+    assert sorted(merged, key=key) == sorted(want, key=key)
+    md = (tmp_path / "merged" / "bench.md").read_text()
+    assert "sphere_analytic" in md and "torus_analytic" in md and not (tmp_path / "merged" / "pgp.png").exists()
+
+
 def test_demo_runs_and_writes_ply(tmp_path):
     import open3d as o3d
 
