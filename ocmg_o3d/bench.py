@@ -4,6 +4,8 @@ Estimators are named:
 
 - ``o3d-k<K>``: Open3D ``estimate_normals`` (KNN K) + ``orient_normals_consistent_tangent_plane(K)``;
 - ``o3d-pca<K>-mst<M>``: the same with separate sizes (the authors' setting is ``o3d-pca112-mst10``);
+- ``meshlab-k<K>``: MeshLab's point-cloud normals (pymeshlab ``compute_normal_for_point_clouds``, K
+  neighbours: PCA with MeshLab's own consistent orientation), a normal source independent of Open3D;
 - ``init``: ocmg_o3d's data-driven initialiser (:func:`ocmg_o3d.estimate_initial_normals`);
 - ``ocmg``, ``ocmg-balanced``, ``ocmg-accurate``: :func:`ocmg_o3d.refine_normals_array` in that mode
   (default: ``fast``), initialised by ``init``, with the shipped model or ``model``;
@@ -54,6 +56,18 @@ def _o3d_pca_mst(points: np.ndarray, k_pca: int, k_mst: int, seed: int) -> np.nd
     return np.asarray(pj.normals, dtype=np.float64).copy()
 
 
+def _meshlab(points: np.ndarray, k: int) -> np.ndarray:
+    import pymeshlab
+
+    ms = pymeshlab.MeshSet()
+    ms.add_mesh(pymeshlab.Mesh(vertex_matrix=np.ascontiguousarray(points, dtype=np.float64)))
+    ms.compute_normal_for_point_clouds(k=k, smoothiter=0)
+    n = np.asarray(ms.current_mesh().vertex_normal_matrix(), dtype=np.float64)
+    if n.shape != points.shape:  # pymeshlab keeps vertex order; refuse anything else rather than misalign
+        raise RuntimeError(f"pymeshlab returned {n.shape} normals for {points.shape} points")
+    return n / np.linalg.norm(n, axis=1, keepdims=True)
+
+
 def _ocmg(points, seed, *, mode, source, model):
     from .refine import refine_normals_array
 
@@ -93,12 +107,16 @@ def get_estimator(name: str, *, model=None) -> Estimator:
     if m:
         k, km = int(m.group(1)), int(m.group(2))
         return Estimator(name, lambda p, s: _o3d_pca_mst(p, k, km, s), f"Open3D PCA k={k} + MST k={km}")
+    m = re.fullmatch(r"meshlab-k(\d+)", name)
+    if m:
+        k = int(m.group(1))
+        return Estimator(name, lambda p, s: _meshlab(p, k), f"MeshLab PCA k={k} + its own orientation")
     if name == "init":
         from .initializer import estimate_initial_normals
 
         return Estimator(name, lambda p, s: estimate_initial_normals(p, seed=s),
                          "ocmg_o3d data-driven PCA + MST initialiser")
-    raise ValueError(f"unknown estimator {name!r}; use o3d-k<K>, o3d-pca<K>-mst<M>, init, "
+    raise ValueError(f"unknown estimator {name!r}; use o3d-k<K>, o3d-pca<K>-mst<M>, meshlab-k<K>, init, "
                      "ocmg[-fast|-balanced|-accurate] or ocmg@<estimator>")
 
 

@@ -104,3 +104,19 @@ def test_bench_ocmg_rows_reuse_their_start(tmp_path):
     assert rows["ocmg@o3d-k30"]["seconds"] > rows["o3d-k30"]["seconds"]
     md = (tmp_path / "bench.md").read_text()
     assert "Ratios to the baseline" in md and "`ocmg@o3d-k30` vs its start `o3d-k30`" in md
+
+
+def test_meshlab_estimator_orients_a_sphere():
+    """The MeshLab normal source (for the refine-other-methods table) gives consistent normals on a sphere."""
+    from ocmg_o3d.bench import get_estimator
+    from ocmg_o3d.metrics import angle_errors
+
+    rng = np.random.default_rng(0)
+    p = rng.normal(size=(5000, 3))
+    p /= np.linalg.norm(p, axis=1, keepdims=True)
+    n = get_estimator("meshlab-k10").fn(p, 0)
+    assert n.shape == p.shape and np.allclose(np.linalg.norm(n, axis=1), 1.0)
+    err = angle_errors(n, p, oriented=True)
+    if np.median(err) > 90:  # a global flip is allowed by the protocol
+        err = 180.0 - err
+    assert np.percentile(err, 99) < 10.0, f"99th percentile error {np.percentile(err, 99):.1f} deg (tolerance 10)"
