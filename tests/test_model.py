@@ -23,29 +23,38 @@ def test_shipped_weights_load_strictly_and_hash_matches():
     assert net.config == CPU_P2P_RES and not net.training
 
 
-@pytest.fixture(scope="module")
-def noisy_cube():
+def _refine_vs_init(shape: str, variant: str, n_points: int):
     # a generated shape with exact normals, never seen in training (training used the mesh train split)
-    (s,) = protocol.make_variants("cube_analytic_smooth", ("med",), n_points=50_000, seed=11)
-    return s
-
-
-@pytest.mark.xfail(strict=True, reason="known shortfall (issue 4): the shipped model, trained 60 min on this CPU, "
-                   "does not beat the initialiser on this shape (measured unoriented RMSE 3.47 vs 3.41); strict, so "
-                   "a model that passes turns this into a failure to be updated")
-def test_default_refine_beats_the_initialiser(noisy_cube):
-    s = noisy_cube
+    (s,) = protocol.make_variants(shape, (variant,), n_points=n_points, seed=11)
     init = estimate_initial_normals(s.points, seed=0)
     ref, conf = refine_normals_array(s.points, init=init)
-    e_init = metrics.angle_errors(init, s.normals, oriented=False)
-    e_ref = metrics.angle_errors(ref, s.normals, oriented=False)
-    r_init, r_ref = metrics.rmse(e_init), metrics.rmse(e_ref)
-    # an identity model would give r_ref == r_init and fail
-    assert r_ref < 0.9 * r_init, f"unoriented RMSE {r_ref:.2f} vs initialiser {r_init:.2f} (needs < 0.9x)"
-    o_init = metrics.rmse(metrics.angle_errors(init, s.normals, oriented=True))
-    o_ref = metrics.rmse(metrics.angle_errors(ref, s.normals, oriented=True))
-    assert o_ref < o_init, f"oriented RMSE {o_ref:.2f} vs initialiser {o_init:.2f}"
     assert conf.shape == (len(s.points),) and np.isfinite(conf).all()
+    score = {}
+    for name, n in (("init", init), ("ref", ref)):
+        for oriented in (False, True):
+            score[name, oriented] = metrics.rmse(metrics.angle_errors(n, s.normals, oriented=oriented))
+    return score
+
+
+def test_default_refine_beats_the_initialiser():
+    """Sharp cube, low noise, 30K points: measured unoriented and oriented RMSE 4.50 (init) -> 3.50 (0.78x).
+
+    An identity model gives 1.0x and fails; the tolerance (0.9x) leaves room for float and platform noise only.
+    """
+    sc = _refine_vs_init("cube_analytic_sharp", "low", 30_000)
+    for oriented in (False, True):
+        r_init, r_ref = sc["init", oriented], sc["ref", oriented]
+        kind = "oriented" if oriented else "unoriented"
+        assert r_ref < 0.9 * r_init, f"{kind} RMSE {r_ref:.2f} vs initialiser {r_init:.2f} (needs < 0.9x)"
+
+
+@pytest.mark.xfail(strict=True, reason="known shortfall (issue 4): on the smooth cube with med noise the shipped "
+                   "model does not beat the initialiser (measured unoriented RMSE 3.47 vs 3.41 at 50K points; "
+                   "3.86 vs 3.79 at 30K); strict, so a model that passes turns this into a failure to be updated")
+def test_default_refine_beats_the_initialiser_at_med_noise_on_smooth_shapes():
+    sc = _refine_vs_init("cube_analytic_smooth", "med", 50_000)
+    assert sc["ref", False] < 0.9 * sc["init", False], (
+        f"unoriented RMSE {sc['ref', False]:.2f} vs initialiser {sc['init', False]:.2f} (needs < 0.9x)")
 
 
 def test_same_seed_same_bytes_and_threads_within_tolerance(tmp_path):
