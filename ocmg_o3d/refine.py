@@ -279,26 +279,21 @@ def _refine_cloud(pts, init, net, mode, batch_size, seed, flip_margin, progress,
         workers = max(1, torch.get_num_threads())
         starts = range(0, len(queries), int(batch_size))
         bar = tqdm(total=len(starts), desc="refine", disable=not progress, unit="batch")
-        threads_before = torch.get_num_threads()
-        if workers > 1:
-            torch.set_num_threads(1)
+        torch.set_num_threads(1)
         try:
             with ThreadPoolExecutor(workers) as ex:
                 inflight = []
-                for s in starts:
+                for i, s in enumerate(starts):
                     q = queries[s: s + int(batch_size)]
                     b = build_batch(cloud, q, cfg.n_patch, cfg.n_sample, rng=rng, n_point_init=net.n_point_init())
                     inflight.append((q, b, ex.submit(forward, b)))
-                    while len(inflight) > 2 * workers or (inflight and s == starts[-1]):
+                    last = i == len(starts) - 1
+                    while inflight and (len(inflight) > 2 * workers or last):
                         q0, b0, f0 = inflight.pop(0)
                         accumulate(q0, b0, *f0.result())
                         bar.update()
-                while inflight:
-                    q0, b0, f0 = inflight.pop(0)
-                    accumulate(q0, b0, *f0.result())
-                    bar.update()
         finally:
-            torch.set_num_threads(threads_before)
+            torch.set_num_threads(workers)
             bar.close()
         flush()
 
