@@ -171,15 +171,17 @@ def _train(a) -> int:
         if a.val_names:
             val_names = a.val_names.split(",")
         else:  # hold apart every 8th shape (by name) for validation
-            val_names = names_all[3::8]
+            val_names = training.default_val_names(names_all)
     train_names = [n for n in names_all if n not in set(val_names)] if names_all else None
-    common = dict(variants=variants, n_points=a.points, seed=a.seed, cache_dir=a.cache)
+    common = dict(variants=variants, n_points=a.points, seed=a.seed, cache_dir=a.cache, init_signs=a.init_signs,
+                  targets=a.targets)
     clouds = training.load_training_clouds(a.data, names=train_names, **common)
     if a.data.startswith("pcpnet:") and val_names:
         clouds = [c for c in clouds if c.name.split("/")[0] not in set(val_names)]
     val = training.load_training_clouds(a.data, names=val_names, **common) if val_names else []
     st = training.TrainSettings(config=a.config, steps=a.steps, batch_size=a.batch_size, lr=a.lr, seed=a.seed,
-                                checkpoint_minutes=a.checkpoint_minutes, val_every=a.val_every, device=a.device)
+                                checkpoint_minutes=a.checkpoint_minutes, val_every=a.val_every, device=a.device,
+                                init_signs=a.init_signs, targets=a.targets)
     print(f"training {a.config} on {len(clouds)} clouds, validating on {len(val)} "
           f"({', '.join(val_names) or 'none'}); settings {asdict(st)}", flush=True)
     res = training.train(clouds, a.out, st, val_clouds=val, resume=a.resume, max_minutes=a.max_minutes)
@@ -268,7 +270,9 @@ def _parser() -> argparse.ArgumentParser:
     b.set_defaults(func=_bench)
     t = sub.add_parser("train", help="train OCMG-Net (resumable)")
     t.add_argument("--data", default="train", help="train | analytic | FOLDER[:split] | pcpnet:FOLDER:LIST")
-    t.add_argument("--config", default="cpu-p2p-res", choices=["cpu-p2p-res", "cpu-p2p", "cpu", "paper"])
+    t.add_argument("--config", default="cpu-p2p-res",
+                   choices=["cpu-p2p-res", "cpu-p2p-res-noaug", "cpu-p2p", "cpu", "paper"],
+                   help="cpu-p2p-res-noaug: ablation without the feature-space augmentation (one sign head)")
     t.add_argument("--out", default="runs/cpu")
     t.add_argument("--steps", type=int, default=20_000)
     t.add_argument("--batch-size", type=int, default=64)
@@ -287,6 +291,10 @@ def _parser() -> argparse.ArgumentParser:
     t.add_argument("--threads", type=int, default=None,
                    help="torch CPU threads (default: torch's choice). A resumed run reproduces an uninterrupted "
                         "one bit for bit only with the same thread count")
+    t.add_argument("--init-signs", default="mst", choices=["mst", "random"],
+                   help="random: ablation without MST initialisation (PCA directions, seeded random signs)")
+    t.add_argument("--targets", default="cnd", choices=["cnd", "annotated"],
+                   help="annotated: ablation without the CND-modified loss (each point's own annotated normal)")
     t.set_defaults(func=_train)
     g = sub.add_parser("gallery", help="render result pictures headless (OffscreenRenderer)")
     g.add_argument("--out", default="gallery")

@@ -69,19 +69,24 @@ class WeightedNormalPrediction(nn.Module):
 
 
 class SignRefinement(nn.Module):
-    """The two sign heads ``phi+`` and ``phi-`` on ``[F_n^+-, F_P, F_D]`` -> logits ``(B,)``."""
+    """The two sign heads ``phi+`` and ``phi-`` on ``[F_n^+-, F_P, F_D]`` -> logits ``(B,)``.
 
-    def __init__(self, c_normal: int, c_patch: int, c_sample: int, hidden=(512, 128)):
+    With ``augment=False`` (ablation) there is one head on ``[F_n^+, F_P, F_D]``
+    and the second logit is its negative.
+    """
+
+    def __init__(self, c_normal: int, c_patch: int, c_sample: int, hidden=(512, 128), *, augment: bool = True):
         super().__init__()
         c = c_normal + c_patch + c_sample
         self.pos = mlp_fc((c, *hidden, 1))
-        self.neg = mlp_fc((c, *hidden, 1))
+        self.neg = mlp_fc((c, *hidden, 1)) if augment else None
 
     def forward(self, F_n: torch.Tensor, sgn_mst: torch.Tensor, F_P: torch.Tensor, F_D: torch.Tensor):
         f_pos = F_n * sgn_mst.unsqueeze(1)
-        f_neg = -f_pos
-        return (self.pos(torch.cat([f_pos, F_P, F_D], dim=1)).squeeze(1),
-                self.neg(torch.cat([f_neg, F_P, F_D], dim=1)).squeeze(1))
+        lp = self.pos(torch.cat([f_pos, F_P, F_D], dim=1)).squeeze(1)
+        if self.neg is None:
+            return lp, -lp
+        return lp, self.neg(torch.cat([-f_pos, F_P, F_D], dim=1)).squeeze(1)
 
 
 class PointNormalHead(nn.Module):

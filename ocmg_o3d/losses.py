@@ -75,7 +75,8 @@ def contrastive_loss(logit_pos, logit_neg) -> torch.Tensor:
 
 
 def total_loss(out: dict, target: torch.Tensor, kept_points: torch.Tensor,
-               weights=WEIGHTS, point_target: torch.Tensor | None = None) -> tuple[torch.Tensor, dict]:
+               weights=WEIGHTS, point_target: torch.Tensor | None = None,
+               sign_augment: bool = True) -> tuple[torch.Tensor, dict]:
     """Weighted sum of L1..L5 and the terms (floats) for logging.
 
     Parameters
@@ -88,13 +89,21 @@ def total_loss(out: dict, target: torch.Tensor, kept_points: torch.Tensor,
         The first ``M`` patch points (those the weights are predicted for).
     point_target : Tensor (B, M, 3), optional
         Their targets; required when ``out`` has ``point_normals`` (adds L6).
+    sign_augment : bool, default True
+        False for a network with one sign head (ablation without feature-space
+        augmentation): L4 is then ``BCE(phi, label)`` alone and L5 (which
+        contrasts the pair of heads) is 0.
     """
     l1 = sine_loss(out["normal_u"], target)
     l2 = qstn_z_loss(out["rotation"], target)
     l3 = weight_loss(out["weights"], kept_points, target)
     labels = sign_labels(out["normal_u"].detach(), out["sgn_mst"], target)
-    l4 = sign_loss(out["logit_pos"], out["logit_neg"], labels)
-    l5 = contrastive_loss(out["logit_pos"], out["logit_neg"])
+    if sign_augment:
+        l4 = sign_loss(out["logit_pos"], out["logit_neg"], labels)
+        l5 = contrastive_loss(out["logit_pos"], out["logit_neg"])
+    else:
+        l4 = F.binary_cross_entropy_with_logits(out["logit_pos"], labels)
+        l5 = torch.zeros((), dtype=l4.dtype, device=l4.device)
     terms = (l1, l2, l3, l4, l5)
     total = sum(w * t for w, t in zip(weights, terms))
     if "point_normals" in out:

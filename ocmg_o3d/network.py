@@ -22,7 +22,7 @@ from .hierarchy import HierarchicalFusion
 from .local_features import LocalFeatureExtraction, MultiScaleLocalFeatures
 from .qstn import QSTN
 
-__all__ = ["OCMGConfig", "PAPER", "CPU", "CPU_P2P", "CPU_P2P_RES", "CONFIGS", "OCMGNet", "config_from_dict", "count_parameters"]
+__all__ = ["ADDED_KEYS", "OCMGConfig", "PAPER", "CPU", "CPU_P2P", "CPU_P2P_RES", "CPU_P2P_RES_NOAUG", "CONFIGS", "OCMGNet", "config_from_dict", "count_parameters"]
 
 
 @dataclass(frozen=True)
@@ -37,6 +37,10 @@ class OCMGConfig:
     ``n = normalize(W F + g * n_init)`` with a learned gain ``g`` (started at
     :data:`ocmg_o3d.heads.RESIDUAL_GAIN`), so an untrained network returns the
     initial normals and training learns corrections.
+    ``sign_augment=False`` is the paper's ablation "without data augmentation
+    in the normal feature space": one sign head ``phi`` on ``[F_n sgn_MST,
+    F_P, F_D]`` instead of the pair ``phi+`` / ``phi-`` (``logit_neg`` is then
+    ``-logit_pos``).
     """
 
     name: str = "paper"
@@ -64,14 +68,24 @@ class OCMGConfig:
     head_hidden: tuple = (512, 128)
     patch_to_patch: bool = False
     init_residual: bool = False
+    sign_augment: bool = True
 
     def to_dict(self) -> dict:
         return {k: list(v) if isinstance(v, tuple) else v for k, v in asdict(self).items()}
 
 
+#: Config keys added after weights were first shipped, with the value that files written before them mean.
+ADDED_KEYS = {"sign_augment": True}
+
+
 def config_from_dict(d: dict) -> OCMGConfig:
-    """Rebuild a config; unknown or missing keys raise ``ValueError`` (strict)."""
+    """Rebuild a config; unknown or missing keys raise ``ValueError`` (strict).
+
+    Only the keys of :data:`ADDED_KEYS` may be missing (files older than the
+    key); they take the value listed there.
+    """
     names = {f.name for f in fields(OCMGConfig)}
+    d = {**{k: v for k, v in ADDED_KEYS.items() if k not in d}, **d}
     unknown, missing = set(d) - names, names - set(d)
     if unknown or missing:
         raise ValueError(f"config mismatch: unknown keys {sorted(unknown)}, missing keys {sorted(missing)}")
@@ -97,8 +111,11 @@ CPU_P2P = replace(CPU, name="cpu-p2p", n_sample=128, patch_to_patch=True)
 #: As :data:`CPU_P2P`, with both normal heads residual to the initial normals.
 CPU_P2P_RES = replace(CPU_P2P, name="cpu-p2p-res", init_residual=True)
 
+#: Ablation of :data:`CPU_P2P_RES`: one sign head, no feature-space augmentation.
+CPU_P2P_RES_NOAUG = replace(CPU_P2P_RES, name="cpu-p2p-res-noaug", sign_augment=False)
+
 #: Configurations by name (``ocmg-o3d train --config``).
-CONFIGS = {c.name: c for c in (PAPER, CPU, CPU_P2P, CPU_P2P_RES)}
+CONFIGS = {c.name: c for c in (PAPER, CPU, CPU_P2P, CPU_P2P_RES, CPU_P2P_RES_NOAUG)}
 
 
 def count_parameters(model: nn.Module) -> int:
@@ -129,7 +146,8 @@ class OCMGNet(nn.Module):
         self.pff = PositionFeatureFusion(C, k=c.pff_k, pos_channels=c.pff_pos_channels, width=c.pff_width,
                                          n_blocks=c.pff_blocks)
         self.wnp = WeightedNormalPrediction(c.pff_width)
-        self.sign = SignRefinement(c.pff_width, c.global_channels, c.global_channels, c.head_hidden)
+        self.sign = SignRefinement(c.pff_width, c.global_channels, c.global_channels, c.head_hidden,
+                                   augment=c.sign_augment)
         self.point_head = PointNormalHead(c.pff_width) if c.patch_to_patch else None
         self.residual_gain = nn.Parameter(torch.tensor(RESIDUAL_GAIN)) if c.init_residual else None
         if c.init_residual:  # start close to the initial normals: small learned part

@@ -13,13 +13,15 @@ import hashlib
 import json
 import math
 import time
+import zlib
 from dataclasses import asdict, dataclass
 from pathlib import Path
 from typing import Sequence
 
 import numpy as np
 
-__all__ = ["TrainSettings", "load_training_clouds", "train"]
+__all__ = ["TrainSettings", "INIT_SIGNS", "TARGETS", "random_signs", "default_val_names", "load_training_clouds",
+           "train"]
 
 
 @dataclass(frozen=True)
@@ -47,6 +49,14 @@ class TrainSettings:
         Query points per validation cloud.
     device : str
         ``"cpu"`` or ``"cuda"``.
+    init_signs : {"mst", "random"}
+        Signs of the clouds' initial normals (recorded here; applied by
+        :func:`load_training_clouds`). ``random`` is the paper's ablation
+        "without MST initialisation": PCA directions, seeded random signs.
+    targets : {"cnd", "annotated"}
+        Training targets: the CND-modified one (normal of the nearest clean
+        point) or, for the ablation "without the CND-modified loss", each
+        point's annotated normal (that of the clean point it was displaced from).
     """
 
     config: str = "cpu"
@@ -60,6 +70,24 @@ class TrainSettings:
     val_every: int = 1000
     val_queries: int = 500
     device: str = "cpu"
+    init_signs: str = "mst"
+    targets: str = "cnd"
+
+
+#: Values of the :class:`TrainSettings` ablation fields.
+INIT_SIGNS = ("mst", "random")
+TARGETS = ("cnd", "annotated")
+
+
+def random_signs(normals: np.ndarray, name: str, seed: int) -> np.ndarray:
+    """``normals`` with each row's sign drawn at random (seeded by ``seed`` and ``name``)."""
+    rng = np.random.default_rng([int(seed), zlib.crc32(name.encode())])
+    return normals * np.where(rng.random(len(normals)) < 0.5, -1.0, 1.0)[:, None]
+
+
+def default_val_names(names: Sequence[str]) -> list:
+    """The shapes ``ocmg-o3d train`` holds apart for validation by default: every 8th (by name), from the 4th."""
+    return list(names)[3::8]
 
 
 def _cache_key(*parts) -> str:
@@ -67,7 +95,8 @@ def _cache_key(*parts) -> str:
 
 
 def load_training_clouds(source: str, *, variants: Sequence[str], n_points: int, seed: int,
-                         names: Sequence[str] | None = None, cache_dir=None, progress: bool = True):
+                         names: Sequence[str] | None = None, cache_dir=None, progress: bool = True,
+                         init_signs: str = "mst", targets: str = "cnd"):
     """Protocol clouds with initial normals and CND-modified targets, as :class:`PreparedCloud`.
 
     Parameters
@@ -83,7 +112,13 @@ def load_training_clouds(source: str, *, variants: Sequence[str], n_points: int,
         Only these shapes.
     cache_dir : path, optional
         Initial normals are cached there (they take seconds per cloud).
+    init_signs, targets : str
+        See :class:`TrainSettings` (the ablations).
     """
+    if init_signs not in INIT_SIGNS:
+        raise ValueError(f"init_signs must be one of {INIT_SIGNS}; got {init_signs!r}")
+    if targets not in TARGETS:
+        raise ValueError(f"targets must be one of {TARGETS}; got {targets!r}")
     from tqdm import tqdm
 
     from . import pcpnet, protocol
@@ -115,8 +150,13 @@ def load_training_clouds(source: str, *, variants: Sequence[str], n_points: int,
             if path is not None:
                 path.parent.mkdir(parents=True, exist_ok=True)
                 np.save(path, init)
-        c = prepare_cloud(s.points, init, clean_points=s.clean_points, clean_normals=s.clean_normals,
-                          name=f"{s.shape}/{s.variant}")
+        name = f"{s.shape}/{s.variant}"
+        if init_signs == "random":
+            init = random_signs(init, name, seed)
+        if targets == "annotated":
+            c = prepare_cloud(s.points, init, target=s.normals, name=name)
+        else:
+            c = prepare_cloud(s.points, init, clean_points=s.clean_points, clean_normals=s.clean_normals, name=name)
         clouds.append(c)
     return clouds
 
@@ -219,6 +259,8 @@ def train(clouds, out_dir, settings: TrainSettings, *, val_clouds=(), resume: bo
     ck_path = out / "checkpoint.pt"
     if resume and ck_path.is_file():
         ck = load_checkpoint(ck_path, config=cfg)
+        # checkpoints older than the ablation switches were written with their defaults
+        ck["settings"] = {"init_signs": "mst", "targets": "cnd", **ck["settings"]}
         if ck["settings"] != asdict(settings):
             raise ValueError(f"{ck_path} was written with other settings: {ck['settings']} vs {asdict(settings)}")
         net.load_state_dict(ck["model"])
@@ -240,7 +282,8 @@ def train(clouds, out_dir, settings: TrainSettings, *, val_clouds=(), resume: bo
         x = {k: torch.from_numpy(b[k]).to(device) for k in ("patch", "sample", "init", "target", "point_target",
                                                             "point_init") if k in b}
         res = net(x["patch"], x["sample"], x["init"], x.get("point_init"))
-        loss, terms = total_loss(res, x["target"], x["patch"][:, : net.n_kept()], point_target=x.get("point_target"))
+        loss, terms = total_loss(res, x["target"], x["patch"][:, : net.n_kept()], point_target=x.get("point_target"),
+                                 sign_augment=cfg.sign_augment)
         opt.zero_grad(set_to_none=True)
         loss.backward()
         opt.step()
