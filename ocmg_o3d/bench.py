@@ -301,6 +301,38 @@ def plot_pgp(angles, estimators, path) -> None:
     plt.close(fig)
 
 
+def plot_per_shape(rows, estimators, path, *, key: str = "rmse_o") -> None:
+    """Horizontal bars of one metric per shape (mean over variants), one bar per estimator, to ``path`` (PNG).
+
+    Needs only the saved rows, so it is drawn for merged runs too.
+    """
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    shapes = sorted({r["shape"] for r in rows})
+    ests = [e for e in estimators if any(r["estimator"] == e for r in rows)]
+    height = 0.8 / max(len(ests), 1)
+    fig, ax = plt.subplots(figsize=(9, 0.11 * len(shapes) * max(len(ests), 2) + 1.2))
+    y = np.arange(len(shapes))
+    for i, e in enumerate(ests):
+        vals = [np.mean([r[key] for r in rows if r["shape"] == s and r["estimator"] == e] or [np.nan])
+                for s in shapes]
+        ax.barh(y + i * height, vals, height, label=f"{e} (mean {np.nanmean(vals):.2f})")
+    ax.set_yticks(y + height * (len(ests) - 1) / 2)
+    ax.set_yticklabels(shapes, fontsize=8)
+    ax.margins(y=0.01)
+    ax.invert_yaxis()
+    what = {"rmse_o": "oriented RMSE", "rmse_u": "unoriented RMSE", "cnd_o": "oriented CND", "cnd_u": "unoriented CND"}
+    ax.set_xlabel(f"{what.get(key, key)} (degrees, mean over variants)")
+    ax.grid(axis="x", alpha=0.3)
+    ax.legend(fontsize=8, loc="lower right")
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+
+
 def report_markdown(rows, estimators, variants=protocol.VARIANTS, *, baseline: str = "") -> str:
     """The full benchmark report: tables, ratios to ``baseline``, refinement regressions, per-shape errors."""
     md = render_markdown(rows, estimators, variants)

@@ -142,7 +142,8 @@ def _bench(a) -> int:
     bench.save_results(rows, out / "results.json")
     md = bench.report_markdown(rows, ests, variants, baseline=a.baseline)
     (out / "bench.md").write_text(md + "\n")
-    written = [out / "bench.md", out / "results.json"]
+    bench.plot_per_shape(rows, ests, out / "per_shape.png")
+    written = [out / "bench.md", out / "results.json", out / "per_shape.png"]
     if angles is not None:
         bench.plot_pgp(angles, ests, out / "pgp.png")
         written.append(out / "pgp.png")

@@ -38,6 +38,10 @@ def test_bench_from_results_merges_split_runs(tmp_path):
     assert sorted(merged, key=key) == sorted(want, key=key)
     md = (tmp_path / "merged" / "bench.md").read_text()
     assert "sphere_analytic" in md and "torus_analytic" in md and not (tmp_path / "merged" / "pgp.png").exists()
+    from PIL import Image
+
+    img = np.asarray(Image.open(tmp_path / "merged" / "per_shape.png").convert("L"), dtype=float)
+    assert img.std() > 5, f"per-shape chart looks blank (pixel std {img.std():.2f})"
 
 
 def test_demo_runs_and_writes_ply(tmp_path):
