@@ -260,7 +260,7 @@ def train(clouds, out_dir, settings: TrainSettings, *, val_clouds=(), resume: bo
     if resume and ck_path.is_file():
         ck = load_checkpoint(ck_path, config=cfg)
         # checkpoints older than the ablation switches were written with their defaults
-        ck["settings"] = {"init_signs": "mst", "targets": "cnd", **ck["settings"]}
+        ck["settings"] = {"init_signs": TrainSettings.init_signs, "targets": TrainSettings.targets, **ck["settings"]}
         if ck["settings"] != asdict(settings):
             raise ValueError(f"{ck_path} was written with other settings: {ck['settings']} vs {asdict(settings)}")
         net.load_state_dict(ck["model"])
