@@ -13,6 +13,12 @@ an interruption), the shipped configuration and three ablations on the
 - ``no-aug``: without the feature-space augmentation (one sign head, ``cpu-p2p-res-noaug``);
 - ``no-cnd``: without the CND-modified loss (each point's own annotated normal as the target).
 
+At the shipped budget the ``full`` row is the shipped model itself:
+``--steps 3600 --reuse-full ocmg_o3d/weights/ocmg_cpu.safetensors`` takes it (and its recorded
+validation numbers) instead of training it again, after checking that its recorded settings match
+(training is deterministic: the first 50 steps of a fresh ``full`` run reproduced the shipped run's
+logged losses exactly).
+
 Then scores each on test-split clouds (never trained on) with the protocol's
 metrics (:func:`ocmg_o3d.metrics.score`), one patch per query (the paper's
 protocol, not the shipped fast mode's propagation), in two ways: the
@@ -65,6 +71,10 @@ def _train_all(a, names) -> dict:
         config, init_signs, targets = ABLATIONS[name]
         st = training.TrainSettings(config=config, steps=a.steps, batch_size=64, lr=a.lr, seed=a.seed,
                                     checkpoint_minutes=5.0, val_every=0, init_signs=init_signs, targets=targets)
+        if name == "full" and a.reuse_full:
+            results[name] = reused_run(Path(a.reuse_full), st)
+            print(name, results[name], flush=True)
+            continue
         tr, va = clouds(init_signs, targets)
         t0 = time.monotonic()
         res = training.train(tr, Path(a.out) / name, st, val_clouds=va, resume=True)
@@ -72,6 +82,36 @@ def _train_all(a, names) -> dict:
         print(name, res, flush=True)
         results[name] = res
     return results
+
+
+#: settings that do not change a run's trajectory (batches are seeded by step; validation draws its own)
+TRAJECTORY_NEUTRAL = ("val_every", "checkpoint_minutes")
+
+
+def reused_run(weights: Path, settings) -> dict:
+    """The recorded result of finished weights ``weights`` (.safetensors with its .json), if trained like ``settings``.
+
+    Lets the ``full`` row reuse the shipped model (the same recipe, seed and budget: its training is
+    deterministic, batches being seeded by step) instead of training it again. Raises ``ValueError`` if the
+    weights were trained otherwise (any setting but :data:`TRAJECTORY_NEUTRAL` differing) or lack the record.
+    """
+    from dataclasses import asdict
+
+    from ocmg_o3d.training import TrainSettings
+
+    meta_path = weights.with_suffix(".json")
+    if not weights.is_file() or not meta_path.is_file():
+        raise ValueError(f"--reuse-full needs {weights} and {meta_path}")
+    meta = json.loads(meta_path.read_text())
+    if "settings" not in meta:
+        raise ValueError(f"{meta_path} records no training settings")
+    stored = {"init_signs": TrainSettings.init_signs, "targets": TrainSettings.targets, **meta["settings"]}
+    wanted = asdict(settings)
+    diff = {k: (stored.get(k), v) for k, v in wanted.items() if k not in TRAJECTORY_NEUTRAL and stored.get(k) != v}
+    if diff:
+        raise ValueError(f"{weights} was trained with other settings (stored, wanted): {diff}")
+    val = {k: v for k, v in meta.items() if k.startswith("val_rmse_")}
+    return {"step": settings.steps, "finished": True, **val, "weights": str(weights), "reused": True}
 
 
 def _query_normals(net, s, start, queries, seed):
@@ -102,7 +142,10 @@ def _evaluate(a, names) -> dict:
     from ocmg_o3d.initializer import estimate_initial_normals
     from ocmg_o3d.refine import _inference_net
 
-    nets = {n: _inference_net(load_weights(Path(a.out) / n / "model.safetensors")) for n in names}
+    def weights(n):
+        return Path(a.reuse_full) if n == "full" and a.reuse_full else Path(a.out) / n / "model.safetensors"
+
+    nets = {n: _inference_net(load_weights(weights(n))) for n in names}
     variants = a.eval_variants.split(",")
     rows = []
     shapes = protocol.list_shapes("test", names=a.eval_names.split(","))
@@ -161,6 +204,10 @@ def main(argv=None) -> int:
     ap.add_argument("--out", default="runs/ablations")
     ap.add_argument("--cache", default=None, help="folder caching the training clouds' initial normals")
     ap.add_argument("--threads", type=int, default=None)
+    ap.add_argument("--reuse-full", default=None, metavar="WEIGHTS",
+                    help="take the 'full' row from these weights (.safetensors with its .json record) instead of "
+                         "training it again, if they were trained with the same settings, e.g. the shipped "
+                         "ocmg_o3d/weights/ocmg_cpu.safetensors with --steps 3600")
     ap.add_argument("--only", default=",".join(ABLATIONS), help="comma-separated subset of " + ",".join(ABLATIONS))
     ap.add_argument("--eval-names", default="abc_00994122,genus3,pcpnet_cube_analytic_sharp,smooth_feature")
     ap.add_argument("--eval-variants", default=",".join(("clean", "low", "med", "high", "stripe", "gradient")))

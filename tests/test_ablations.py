@@ -115,3 +115,36 @@ def test_checkpoint_older_than_the_switches_resumes(tmp_path, analytic_clouds):
     with pytest.raises(ValueError, match="other settings"):
         training.train(clouds, tmp_path, other, progress=False, resume=True)
     assert json.loads((tmp_path / "model.json").read_text())["settings"]["targets"] == "cnd"
+
+
+def _ablations_script():
+    import importlib.util
+    from pathlib import Path
+
+    path = Path(__file__).resolve().parents[1] / "scripts" / "ablations.py"
+    spec = importlib.util.spec_from_file_location("ablations_script", path)
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    return mod
+
+
+def test_full_row_reuses_the_shipped_weights_only_when_trained_alike(tmp_path):
+    from dataclasses import replace
+
+    from ocmg_o3d.refine import shipped_weights_path
+
+    abl = _ablations_script()
+    shipped = shipped_weights_path()
+    recorded = json.loads(shipped.with_suffix(".json").read_text())["settings"]
+    st = training.TrainSettings(config="cpu-p2p-res", steps=recorded["steps"], batch_size=recorded["batch_size"],
+                                lr=recorded["lr"], seed=recorded["seed"], checkpoint_minutes=1.0, val_every=0)
+    res = abl.reused_run(shipped, st)  # val_every / checkpoint_minutes do not change the trajectory
+    assert res["finished"] and res["weights"] == str(shipped) and "val_rmse_net_u" in res
+    for change in ({"steps": 500}, {"seed": 1}, {"targets": "annotated"}, {"init_signs": "random"},
+                   {"config": "cpu-p2p-res-noaug"}):
+        with pytest.raises(ValueError, match="other settings"):
+            abl.reused_run(shipped, replace(st, **change))
+    lone = tmp_path / "w.safetensors"
+    lone.write_bytes(shipped.read_bytes())
+    with pytest.raises(ValueError, match="needs"):
+        abl.reused_run(lone, st)  # no .json record beside it
