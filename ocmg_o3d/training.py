@@ -20,8 +20,8 @@ from typing import Sequence
 
 import numpy as np
 
-__all__ = ["TrainSettings", "INIT_SIGNS", "TARGETS", "random_signs", "default_val_names", "load_training_clouds",
-           "train"]
+__all__ = ["TrainSettings", "INIT_SIGNS", "TARGETS", "recorded_settings", "random_signs", "default_val_names",
+           "load_training_clouds", "train"]
 
 
 @dataclass(frozen=True)
@@ -77,6 +77,15 @@ class TrainSettings:
 #: Values of the :class:`TrainSettings` ablation fields.
 INIT_SIGNS = ("mst", "random")
 TARGETS = ("cnd", "annotated")
+
+
+def recorded_settings(stored: dict) -> dict:
+    """Settings as recorded in a checkpoint or weights record, with keys added later filled by their defaults.
+
+    Records older than the ablation switches lack ``init_signs`` and ``targets``; they were trained with
+    :class:`TrainSettings`' defaults.
+    """
+    return {"init_signs": TrainSettings.init_signs, "targets": TrainSettings.targets, **stored}
 
 
 def random_signs(normals: np.ndarray, name: str, seed: int) -> np.ndarray:
@@ -259,8 +268,7 @@ def train(clouds, out_dir, settings: TrainSettings, *, val_clouds=(), resume: bo
     ck_path = out / "checkpoint.pt"
     if resume and ck_path.is_file():
         ck = load_checkpoint(ck_path, config=cfg)
-        # checkpoints older than the ablation switches were written with their defaults
-        ck["settings"] = {"init_signs": TrainSettings.init_signs, "targets": TrainSettings.targets, **ck["settings"]}
+        ck["settings"] = recorded_settings(ck["settings"])
         if ck["settings"] != asdict(settings):
             raise ValueError(f"{ck_path} was written with other settings: {ck['settings']} vs {asdict(settings)}")
         net.load_state_dict(ck["model"])

@@ -97,7 +97,7 @@ def reused_run(weights: Path, settings) -> dict:
     """
     from dataclasses import asdict
 
-    from ocmg_o3d.training import TrainSettings
+    from ocmg_o3d.training import recorded_settings
 
     meta_path = weights.with_suffix(".json")
     if not weights.is_file() or not meta_path.is_file():
@@ -105,7 +105,7 @@ def reused_run(weights: Path, settings) -> dict:
     meta = json.loads(meta_path.read_text())
     if "settings" not in meta:
         raise ValueError(f"{meta_path} records no training settings")
-    stored = {"init_signs": TrainSettings.init_signs, "targets": TrainSettings.targets, **meta["settings"]}
+    stored = recorded_settings(meta["settings"])
     wanted = asdict(settings)
     diff = {k: (stored.get(k), v) for k, v in wanted.items() if k not in TRAJECTORY_NEUTRAL and stored.get(k) != v}
     if diff:
