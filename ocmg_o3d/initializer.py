@@ -14,7 +14,14 @@ Pipeline, all in float64 on a recentred, unit-diagonal copy of the points:
    degenerate and very slow cases on planar parts (DESIGN.md: 249 s -> 4 s on 100K points of fandisk);
 5. each component's guide is flipped as a whole to point outward, judged by
    the sign of its divergence-theorem volume ``sum_i (p_i - c) . n_i a_i``;
-6. the output normals take the guide's signs (``sign(n . guide)``).
+6. the output normals take the guide's signs (``sign(n . guide)``);
+7. sign repair (``sign_repair=True``, :func:`repair_signs`), on clouds whose
+   noise statistic is at most 0.28: where a wall is thinner than the guide's
+   neighbourhood, both of its sides get the same guide and so the same sign,
+   one of them wrong. The output normals are cut into regions joined by
+   confident, agreeing, along-surface neighbour pairs; whole regions are
+   flipped while that raises the agreement with their neighbours, and each
+   component is made to point outward again (step 5).
 """
 
 from __future__ import annotations
@@ -28,7 +35,7 @@ from scipy.spatial import cKDTree
 
 from ._validation import as_points, check_spans_plane
 
-__all__ = ["InitInfo", "noise_statistic", "choose_k", "estimate_initial_normals", "initial_normals"]
+__all__ = ["InitInfo", "noise_statistic", "choose_k", "repair_signs", "estimate_initial_normals", "initial_normals"]
 
 #: Points per component below which Open3D's MST is not used (own MST instead).
 _MIN_O3D_COMPONENT = 64
@@ -39,6 +46,16 @@ _STAT_K = 24
 _K_ORIENT = 112
 _K_MST = 10
 _GRAPH_K = 8
+#: sign repair: neighbours per point, the |n_i . n_j| above which a pair joins a region, the
+#: |d . n| (d the pair's unit direction) below which it lies along the surface, not across a wall
+_REPAIR_K = 10
+_REPAIR_MIN_DOT = 0.9
+_REPAIR_MAX_ACROSS = 0.5
+_REPAIR_CHUNK = 1 << 20
+#: ... and the noise statistic above which it is not applied: on the train split it helped the clean,
+#: low-noise and density variants (PCA k 12-40 there) and hurt the med / high ones (k 171-273), where
+#: neighbour pairs no longer tell along-surface from across; 0.28 maps to k = 86 (choose_k)
+_REPAIR_MAX_NOISE = 0.28
 
 
 @dataclass(frozen=True)
@@ -52,13 +69,17 @@ class InitInfo:
     k_mst : int
         Neighbourhood size of the MST graph.
     noise_statistic : float
-        Value of :func:`noise_statistic` (NaN when ``k`` was given).
+        Value of :func:`noise_statistic` (NaN when ``k`` was given and the
+        sign repair was off).
     n_unique : int
         Number of distinct points.
     n_components : int
         Connected components oriented separately.
     flipped_components : int
-        Components flipped to point outward after the MST.
+        Components flipped to point outward after the MST (and again after
+        the sign repair).
+    repaired_points : int
+        Points whose sign the sign repair changed (0 with ``sign_repair=False``).
     """
 
     k: int
@@ -67,6 +88,7 @@ class InitInfo:
     n_unique: int
     n_components: int
     flipped_components: int
+    repaired_points: int = 0
 
 
 def noise_statistic(points: np.ndarray, *, seed: int = 0, n_queries: int = 2000,
@@ -126,6 +148,101 @@ def _knn_graph(points: np.ndarray, k: int):
     return rows, cols, dist[:, 1:]
 
 
+def _flip_regions(coupling, size: np.ndarray, *, max_iter: int = 10_000) -> np.ndarray:
+    """Signs ``s`` (+1 / -1) raising ``sum_ab J_ab s_a s_b`` by flips from all +1 (local optimum).
+
+    Of two regions that gain alike by flipping, the one with fewer points (``size``) flips.
+    """
+    n = coupling.shape[0]
+    s = np.ones(n)
+    nb = coupling.tocoo()
+    for _ in range(max_iter):
+        gain = -2.0 * s * (coupling @ s)
+        cand = gain > 1e-12
+        if not cand.any():
+            break
+        # flip the candidates whose gain is the largest among their neighbours: an independent
+        # set, so every round raises the objective by the sum of their gains
+        nb_gain = np.zeros(n)
+        np.maximum.at(nb_gain, nb.row, np.where(cand[nb.col], gain[nb.col], 0.0))
+        flip = cand & (gain > nb_gain)
+        if not flip.any():  # ties only: of the best, flip the smallest region
+            best = np.flatnonzero(gain >= gain.max() * (1 - 1e-9))
+            flip = np.zeros(n, dtype=bool)
+            flip[best[np.argmin(size[best])]] = True
+        s[flip] = -s[flip]
+    return s
+
+
+def repair_signs(points: np.ndarray, normals: np.ndarray, *, k: int = _REPAIR_K,
+                 neighbors: np.ndarray | None = None) -> np.ndarray:
+    """Flip whole regions of oriented normals that disagree with their surroundings.
+
+    Regions are the connected components of the neighbour pairs ``(i, j)``
+    that agree confidently (``n_i . n_j > 0.9``) and lie along the surface
+    (``|d . n_i|, |d . n_j| < 0.5``, ``d`` the unit direction from ``p_i``
+    to ``p_j``). Two regions are coupled by the sum, over the pairs between
+    them, of ``|n_i . n_j|^4 (1 - |d . n|)^2 sign(n_i . n_j)``: pairs across
+    a thin wall (``d`` along the normal) and across sharp edges (normals far
+    apart) count little. Regions are then flipped, starting from the given
+    signs, while that raises the total coupling. Only signs change; the
+    overall orientation of a region that nothing contradicts is kept.
+
+    Parameters
+    ----------
+    points : ndarray, shape (N, 3), float64
+        Distinct points.
+    normals : ndarray, shape (N, 3), float64
+        Unit normals, oriented.
+    k : int, default 10
+        Neighbours per point.
+    neighbors : ndarray, shape (N, >= k + 1), int, optional
+        Precomputed nearest-neighbour indices, each row starting with the
+        point itself (as ``cKDTree.query`` returns them).
+
+    Returns
+    -------
+    ndarray, shape (N,), float64
+        Per-point signs (+1 / -1) to multiply ``normals`` by.
+    """
+    n = len(points)
+    k = int(min(k, n - 1))
+    if k < 1:
+        return np.ones(n)
+    if neighbors is None:
+        neighbors = cKDTree(points).query(points, k=k + 1)[1]
+    rows = np.repeat(np.arange(n, dtype=np.int64), k)
+    cols = np.asarray(neighbors)[:, 1:k + 1].astype(np.int64).ravel()
+    # per pair: normal agreement and how far the pair runs across the surface, in chunks (memory)
+    dot = np.empty(len(rows))
+    across = np.empty(len(rows))
+    for lo in range(0, len(rows), _REPAIR_CHUNK):
+        r, c = rows[lo:lo + _REPAIR_CHUNK], cols[lo:lo + _REPAIR_CHUNK]
+        nr, nc = normals[r], normals[c]
+        d = points[c] - points[r]
+        d /= np.maximum(np.linalg.norm(d, axis=1, keepdims=True), np.finfo(float).tiny)
+        dot[lo:lo + len(r)] = np.einsum("ij,ij->i", nr, nc)
+        across[lo:lo + len(r)] = np.maximum(np.abs(np.einsum("ij,ij->i", d, nr)), np.abs(np.einsum("ij,ij->i", d, nc)))
+    joined = (dot > _REPAIR_MIN_DOT) & (across < _REPAIR_MAX_ACROSS)
+    n_reg, region = connected_components(
+        coo_matrix((np.ones(int(joined.sum())), (rows[joined], cols[joined])), shape=(n, n)), directed=False)
+    ra, rb = region[rows], region[cols]
+    between = ra != rb
+    # pairs across a wall carry no vote: there, agreeing signs are wrong on a thin solid wall and right
+    # across a thin gap, which local geometry cannot tell apart
+    along = across[between] < _REPAIR_MAX_ACROSS
+    weight = np.abs(dot[between]) ** 4 * (1.0 - across[between]) ** 2 * np.sign(dot[between]) * along
+    coupling = coo_matrix((weight, (ra[between], rb[between])), shape=(n_reg, n_reg)).tocsr()
+    coupling = (coupling + coupling.T).tocsr()
+    coupling.eliminate_zeros()
+    return _flip_regions(coupling, np.bincount(region, minlength=n_reg))[region]
+
+
+def _outward(points: np.ndarray, normals: np.ndarray, area: np.ndarray) -> bool:
+    """Whether oriented normals point outward: sign of ``sum_i (p_i - c) . n_i a_i``."""
+    return float(np.sum(np.einsum("ij,ij->i", points - points.mean(axis=0), normals) * area)) >= 0
+
+
 def _orient_small(points: np.ndarray, normals: np.ndarray) -> np.ndarray:
     """Hoppe-style MST propagation with scipy, for components too small for Open3D."""
     n = len(points)
@@ -174,7 +291,8 @@ def _pca_o3d(points: np.ndarray, k: int) -> np.ndarray:
 
 
 def estimate_initial_normals(points, *, k: int | None = None, k_mst: int | None = None,
-                             k_orient: int | None = None, seed: int = 0, return_info: bool = False):
+                             k_orient: int | None = None, sign_repair: bool = True, seed: int = 0,
+                             return_info: bool = False):
     """Oriented PCA + MST normals for an ``(N, 3)`` array.
 
     Parameters
@@ -191,6 +309,13 @@ def estimate_initial_normals(points, *, k: int | None = None, k_mst: int | None 
         PCA neighbourhood size of the smoother guide normals that the MST
         orients; the output normals (PCA at ``k``) take their signs.
         Default 112.
+    sign_repair : bool, default True
+        Repair the signs of regions that disagree with their surroundings
+        after the MST (:func:`repair_signs`); mainly walls thinner than the
+        guide's neighbourhood. Applied only when the noise statistic is at
+        most 0.28 (PCA ``k`` of about 86 or less), below which it helped on
+        the train split and above which it hurt. ``False`` gives the
+        initialiser the shipped model was trained with.
     seed : int, default 0
         Seeds the query sample of the noise statistic and the jitter of the
         MST copy.
@@ -225,8 +350,9 @@ def estimate_initial_normals(points, *, k: int | None = None, k_mst: int | None 
     if n < 3:
         raise ValueError(f"points have only {n} distinct positions; need at least 3")
     stat = float("nan")
-    if k is None:
+    if k is None or sign_repair:
         stat = noise_statistic(uq, seed=seed)
+    if k is None:
         k = choose_k(stat, n)
     k = int(min(k, n))
     normals = _pca_o3d(uq, max(k, 3))
@@ -235,11 +361,13 @@ def estimate_initial_normals(points, *, k: int | None = None, k_mst: int | None 
     k_mst = int(min(k_mst if k_mst is not None else _K_MST, n - 1))
     guide = normals.copy() if k_orient == k else _pca_o3d(uq, max(k_orient, 3))
 
-    rows, cols, _ = _knn_graph(uq, _GRAPH_K)
+    dist, nbrs = cKDTree(uq).query(uq, k=min(max(_GRAPH_K, _REPAIR_K) + 1, n))
+    kg = min(_GRAPH_K, n - 1)
+    rows, cols = np.repeat(np.arange(n), kg), nbrs[:, 1:kg + 1].ravel()
     graph = coo_matrix((np.ones(len(rows)), (rows, cols)), shape=(n, n))
     n_comp, label = connected_components(graph, directed=False)
     # the k-th neighbour distance as a per-point area proxy for the volume test
-    spacing = np.asarray(cKDTree(uq).query(uq, k=min(_GRAPH_K + 1, n))[0])[:, -1]
+    spacing = dist[:, kg]
     area = spacing * spacing
     flipped = 0
     for c in range(n_comp):
@@ -253,14 +381,24 @@ def estimate_initial_normals(points, *, k: int | None = None, k_mst: int | None 
         guide[sel] = g
     # the fine normals take the signs of the oriented (smoother) guide normals
     normals *= np.where(np.einsum("ij,ij->i", normals, guide) < 0, -1.0, 1.0)[:, None]
+    repaired = 0
+    if sign_repair and stat <= _REPAIR_MAX_NOISE:
+        before = normals.copy()
+        normals *= repair_signs(uq, normals, neighbors=nbrs)[:, None]
+        for c in range(n_comp):  # a repaired component may have turned inward as a whole
+            sel = np.flatnonzero(label == c)
+            if not _outward(uq[sel], normals[sel], area[sel]):
+                normals[sel] = -normals[sel]
+                flipped += 1
+        repaired = int(np.count_nonzero(np.einsum("ij,ij->i", normals, before) < 0))
     out = normals[inverse]
     if return_info:
-        return out, InitInfo(k, k_mst, stat, n, int(n_comp), flipped)
+        return out, InitInfo(k, k_mst, stat, n, int(n_comp), flipped, repaired)
     return out
 
 
 def initial_normals(pcd, *, k: int | None = None, k_mst: int | None = None, k_orient: int | None = None,
-                    seed: int = 0):
+                    sign_repair: bool = True, seed: int = 0):
     """Oriented initial normals of a point cloud: data-driven PCA + MST.
 
     Parameters
@@ -273,6 +411,10 @@ def initial_normals(pcd, *, k: int | None = None, k_mst: int | None = None, k_or
         MST graph neighbourhood size; default 10.
     k_orient : int, optional
         PCA neighbourhood size of the guide normals the MST orients; default 112.
+    sign_repair : bool, default True
+        Repair the signs of regions that disagree with their surroundings
+        (thin walls) on clouds of low noise, see
+        :func:`estimate_initial_normals`.
     seed : int, default 0
 
     Returns
@@ -291,4 +433,5 @@ def initial_normals(pcd, *, k: int | None = None, k_mst: int | None = None, k_or
     from ._o3d import cloud_points, with_normals
 
     pts = cloud_points(pcd, min_points=3)
-    return with_normals(pcd, estimate_initial_normals(pts, k=k, k_mst=k_mst, k_orient=k_orient, seed=seed))
+    return with_normals(pcd, estimate_initial_normals(pts, k=k, k_mst=k_mst, k_orient=k_orient,
+                                                       sign_repair=sign_repair, seed=seed))

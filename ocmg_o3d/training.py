@@ -105,7 +105,7 @@ def _cache_key(*parts) -> str:
 
 def load_training_clouds(source: str, *, variants: Sequence[str], n_points: int, seed: int,
                          names: Sequence[str] | None = None, cache_dir=None, progress: bool = True,
-                         init_signs: str = "mst", targets: str = "cnd"):
+                         init_signs: str = "mst", targets: str = "cnd", init_sign_repair: bool = False):
     """Protocol clouds with initial normals and CND-modified targets, as :class:`PreparedCloud`.
 
     Parameters
@@ -123,6 +123,10 @@ def load_training_clouds(source: str, *, variants: Sequence[str], n_points: int,
         Initial normals are cached there (they take seconds per cloud).
     init_signs, targets : str
         See :class:`TrainSettings` (the ablations).
+    init_sign_repair : bool, default False
+        ``sign_repair`` of :func:`ocmg_o3d.estimate_initial_normals`. The
+        default is the initialiser the shipped model was trained with, which
+        predates the sign repair.
     """
     if init_signs not in INIT_SIGNS:
         raise ValueError(f"init_signs must be one of {INIT_SIGNS}; got {init_signs!r}")
@@ -150,12 +154,14 @@ def load_training_clouds(source: str, *, variants: Sequence[str], n_points: int,
         init = None
         path = None
         if cache_dir is not None:
-            key = _cache_key(s.shape, s.variant, n_points, seed, float(s.points[:8].sum()))
+            parts = (s.shape, s.variant, n_points, seed, float(s.points[:8].sum())) + (
+                ("sign_repair",) if init_sign_repair else ())  # keys of caches written before the repair stay valid
+            key = _cache_key(*parts)
             path = Path(cache_dir) / f"{s.shape}_{s.variant}_{key}.npy"
             if path.is_file():
                 init = np.load(path)
         if init is None:
-            init = estimate_initial_normals(s.points, seed=seed)
+            init = estimate_initial_normals(s.points, sign_repair=init_sign_repair, seed=seed)
             if path is not None:
                 path.parent.mkdir(parents=True, exist_ok=True)
                 np.save(path, init)

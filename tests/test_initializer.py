@@ -7,7 +7,7 @@ import pytest
 
 import ocmg_o3d
 from ocmg_o3d import metrics, protocol
-from ocmg_o3d.initializer import choose_k, estimate_initial_normals, noise_statistic
+from ocmg_o3d.initializer import choose_k, estimate_initial_normals, noise_statistic, repair_signs
 
 from conftest import sphere_points
 
@@ -40,6 +40,42 @@ def test_accuracy_and_orientation_on_analytic_shapes(name, variant, max_rmse, ma
     assert sc.rmse_u <= max_rmse, f"{name}/{variant}: unoriented RMSE {sc.rmse_u:.2f} > {max_rmse} (k={info.k})"
     assert wrong <= max_wrong, f"{name}/{variant}: {100 * wrong:.2f} % wrongly oriented > {100 * max_wrong} %"
     assert not sc.flipped, f"{name}/{variant}: normals point inward as a whole"
+
+
+def test_sign_repair_orients_both_sides_of_a_thin_sheet():
+    # a 2 x 0.52 x 0.02 slab (PCPNet's sheet): the guide's neighbourhood (112 points) spans both faces,
+    # which then take the same sign; measured 50.0 % wrongly oriented without the repair, 0.0 % with it
+    s = next(protocol.make_variants("sheet_analytic", ("clean",), n_points=50_000, seed=0))
+    wrong = {}
+    for repair in (False, True):
+        normals, info = estimate_initial_normals(s.points, sign_repair=repair, return_info=True)
+        wrong[repair] = (metrics.angle_errors(normals, s.normals, oriented=True) > 90).mean()
+    assert wrong[False] > 0.3, f"the unrepaired initialiser no longer fails here ({100 * wrong[False]:.1f} % wrong)"
+    assert wrong[True] < 0.01, f"{100 * wrong[True]:.2f} % wrongly oriented after the repair (limit 1 %)"
+    assert info.repaired_points > 0.3 * len(s.points), info
+
+
+def test_sign_repair_runs_on_low_noise_only(monkeypatch):
+    from ocmg_o3d import initializer
+
+    calls = []
+    real = initializer.repair_signs
+    monkeypatch.setattr(initializer, "repair_signs", lambda *a, **kw: calls.append(1) or real(*a, **kw))
+    for variant, expect_call in (("clean", True), ("high", False)):
+        calls.clear()
+        s = next(protocol.make_variants("sphere_analytic", (variant,), n_points=10_000, seed=0))
+        _, info = estimate_initial_normals(s.points, return_info=True)
+        assert bool(calls) == expect_call, \
+            f"{variant}: noise statistic {info.noise_statistic:.3f}, repair {'not ' * expect_call}run"
+
+
+def test_repair_signs_flips_back_a_flipped_cap_and_keeps_consistent_normals():
+    p, truth = sphere_points(20_000, np.random.default_rng(0))
+    assert (repair_signs(p, truth) == 1).all(), "consistent outward normals were changed"
+    cap = p[:, 2] > 0.6
+    signs = repair_signs(p, np.where(cap[:, None], -truth, truth))
+    assert (signs[cap] == -1).all() and (signs[~cap] == 1).all(), \
+        f"cap: {(signs[cap] == -1).mean():.4f} flipped back, rest: {(signs[~cap] == 1).mean():.4f} kept"
 
 
 def test_k_grows_with_noise():
