@@ -2,7 +2,8 @@
 
 Public surface::
 
-    initial_normals(pcd, *, k=None, k_mst=None, k_orient=None, seed=0)  # data-driven PCA + MST
+    initial_normals(pcd, *, k=None, k_mst=None, k_orient=None,          # data-driven PCA + MST
+                    sign_repair=True, seed=0)                           #   + thin-wall sign repair
     estimate_initial_normals(points, ...)                               # the same on (N, 3) arrays
     refine_normals(pcd, *, init=None, model=None, mode="fast", seed=0)  # OCMG-Net refinement
     reconstruct(pcd, *, depth=8, backend="open3d", trim=0.0)            # Poisson surface
