@@ -182,11 +182,13 @@ def repair_signs(points: np.ndarray, normals: np.ndarray, *, k: int = _REPAIR_K,
     that agree confidently (``n_i . n_j > 0.9``) and lie along the surface
     (``|d . n_i|, |d . n_j| < 0.5``, ``d`` the unit direction from ``p_i``
     to ``p_j``). Two regions are coupled by the sum, over the pairs between
-    them, of ``|n_i . n_j|^4 (1 - |d . n|)^2 sign(n_i . n_j)``: pairs across
-    a thin wall (``d`` along the normal) and across sharp edges (normals far
-    apart) count little. Regions are then flipped, starting from the given
-    signs, while that raises the total coupling. Only signs change; the
-    overall orientation of a region that nothing contradicts is kept.
+    them, of ``|n_i . n_j|^4 (1 - |d . n|)^2 sign(n_i . n_j)``, with
+    ``|d . n|`` the larger of the two: pairs across sharp edges (normals far
+    apart) count little, and pairs across the surface (``|d . n| >= 0.5``,
+    e.g. the two sides of a thin wall) count nothing. Regions are then
+    flipped, starting from the given signs, while that raises the total
+    coupling. Only signs change; the overall orientation of a region that
+    nothing contradicts is kept.
 
     Parameters
     ----------
