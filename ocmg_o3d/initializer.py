@@ -376,8 +376,7 @@ def estimate_initial_normals(points, *, k: int | None = None, k_mst: int | None 
         sel = np.flatnonzero(label == c)
         p, g = uq[sel], guide[sel]
         g = _orient_o3d(p, g, k_mst, seed + c) if len(sel) >= _MIN_O3D_COMPONENT else _orient_small(p, g)
-        vol = float(np.sum(np.einsum("ij,ij->i", p - p.mean(axis=0), g) * area[sel]))
-        if vol < 0:
+        if not _outward(p, g, area[sel]):
             g = -g
             flipped += 1
         guide[sel] = g
