@@ -10,7 +10,8 @@ from __future__ import annotations
 import torch
 from torch import nn
 
-__all__ = ["knn", "gather", "mlp1d", "mlp2d", "ResBlock1d", "mlp_fc", "fuse_batchnorm", "PointwiseMatmul", "convs_to_matmul"]
+__all__ = ["knn", "gather", "mlp1d", "mlp2d", "ResBlock1d", "mlp_fc", "fuse_batchnorm", "PointwiseMatmul", "convs_to_matmul",
+           "pointwise_weight", "factor_edge_layers"]
 
 
 def knn(queries: torch.Tensor, points: torch.Tensor, k: int) -> torch.Tensor:
@@ -140,4 +141,36 @@ def convs_to_matmul(module: nn.Module) -> nn.Module:
                     and all(st == 1 for st in child.stride) and child.groups == 1
                     and all(p == 0 for p in child.padding) and all(d == 1 for d in child.dilation)):
                 parent._modules[name] = PointwiseMatmul(child)
+    return module
+
+
+def pointwise_weight(layer: nn.Module) -> tuple[torch.Tensor, torch.Tensor]:
+    """``(W (C_out, C_in), b (C_out,))`` of a 1x1 Conv1d/Conv2d or :class:`PointwiseMatmul` (zero bias if none)."""
+    if isinstance(layer, PointwiseMatmul):
+        w = layer.weight
+    elif isinstance(layer, (nn.Conv1d, nn.Conv2d)) and all(k == 1 for k in layer.kernel_size):
+        w = layer.weight.reshape(layer.out_channels, layer.in_channels)
+    else:
+        raise TypeError(f"expected a 1x1 convolution or PointwiseMatmul; got {type(layer).__name__}")
+    b = torch.zeros(w.shape[0], dtype=w.dtype, device=w.device) if layer.bias is None else layer.bias
+    return w.detach().clone(), b.detach().clone()
+
+
+def factor_edge_layers(module: nn.Module) -> nn.Module:
+    """Precompute, in place, the per-point factorisation of every edge MLP's first layer (inference only).
+
+    An edge feature such as ``(f_i, f_j, f_i - f_j)`` enters a linear layer,
+    so ``W (f_i, f_j, f_i - f_j) + b = (W_1 + W_3) f_i + b + (W_2 - W_3) f_j``:
+    both terms are computed once per point and only added per edge (one
+    gather), instead of concatenating and multiplying ``k`` edges per point.
+    The same numbers to float rounding. Calls ``factor_()`` of every
+    submodule that has one (:class:`ocmg_o3d.local_features.EdgeBlock`,
+    :class:`ocmg_o3d.hierarchy.HierarchyLayer`). Only for a module in eval
+    mode; returns it.
+    """
+    if module.training:
+        raise ValueError("factor_edge_layers needs a module in eval mode (training uses the unfactored layers)")
+    for m in module.modules():
+        if hasattr(m, "factor_"):
+            m.factor_()
     return module

@@ -19,7 +19,7 @@ from __future__ import annotations
 import torch
 from torch import nn
 
-from ._nn import gather, knn, mlp1d, mlp2d
+from ._nn import gather, knn, mlp1d, mlp2d, pointwise_weight
 
 __all__ = ["HierarchyLayer", "HierarchicalFusion"]
 
@@ -40,6 +40,20 @@ class HierarchyLayer(nn.Module):
             c_local = 6 + channels
         self.phi7 = mlp2d((c_local, channels, channels))
         self.phi4 = mlp1d((2 * global_channels + channels, channels), last_act=False)
+        self._factored = None  # set by factor_() for inference
+
+    def factor_(self) -> None:
+        """Per-point factorisation of ``phi7``'s first layer in even layers (see
+        :func:`ocmg_o3d._nn.factor_edge_layers`).
+
+        There the input ``(p_i, p_i - p_j, f_i - f_j)`` gives
+        ``(W_c + W_r) p_i + W_f f_i + b - (W_r p_j + W_f f_j)``. Odd layers are left as they are: their
+        ``phi8(p_i - p_j)`` part stays per edge, and factoring the rest made them slower (measured).
+        """
+        if self.odd:
+            return
+        w, b = pointwise_weight(self.phi7[0])
+        self._factored = (w[:, :3] + w[:, 3:6], w[:, 3:6], w[:, 6:], b)
 
     def forward(self, p, f, g_prev, G_prev, n_next: int):
         """
@@ -58,6 +72,18 @@ class HierarchyLayer(nn.Module):
             G_prev = torch.zeros_like(G)
         p_next = p[:, :, :n_next]
         idx = knn(p_next, p, self.k)
+        if self._factored is not None:
+            g = self._factored_local(p, f, p_next, idx, n_next)
+        else:
+            g = self._local(p, f, p_next, idx, n_next)
+        if g_prev is not None:
+            g = g + g_prev[:, :, :n_next]
+        glob = torch.cat([G, G_prev], dim=1).unsqueeze(-1).expand(-1, -1, n_next)
+        f_next = self.phi4(torch.cat([glob, g], dim=1)) + f[:, :, :n_next]
+        return p_next, f_next, g, G
+
+    def _local(self, p, f, p_next, idx, n_next):
+        """``maxpool(phi7(local structure))`` as the paper writes it: ``(B, C, n_next)``."""
         rel = p_next.unsqueeze(-1) - gather(p, idx)  # p_i - p_ij
         centre = p_next.unsqueeze(-1).expand_as(rel)
         if self.odd:
@@ -65,12 +91,15 @@ class HierarchyLayer(nn.Module):
         else:
             df = f[:, :, :n_next].unsqueeze(-1) - gather(f, idx)
             local = torch.cat([centre, rel, df], dim=1)
-        g = self.phi7(local).amax(dim=-1)
-        if g_prev is not None:
-            g = g + g_prev[:, :, :n_next]
-        glob = torch.cat([G, G_prev], dim=1).unsqueeze(-1).expand(-1, -1, n_next)
-        f_next = self.phi4(torch.cat([glob, g], dim=1)) + f[:, :, :n_next]
-        return p_next, f_next, g, G
+        return self.phi7(local).amax(dim=-1)
+
+    def _factored_local(self, p, f, p_next, idx, n_next):
+        """:meth:`_local` of an even layer with ``phi7``'s first layer applied per point (same numbers)."""
+        w_centre, w_rel, w_f, b = self._factored
+        per_point = torch.matmul(w_rel, p) + torch.matmul(w_f, f)
+        centre = torch.matmul(w_centre - w_rel, p_next) + per_point[:, :, :n_next] + b[:, None]
+        pre = gather(per_point, idx).neg_().add_(centre.unsqueeze(-1))
+        return self.phi7[1:](pre).amax(dim=-1)
 
 
 class HierarchicalFusion(nn.Module):

@@ -15,7 +15,7 @@ from __future__ import annotations
 import torch
 from torch import nn
 
-from ._nn import gather, knn, mlp1d, mlp2d
+from ._nn import gather, knn, mlp1d, mlp2d, pointwise_weight
 
 __all__ = ["EdgeBlock", "LocalFeatureExtraction", "AttentionalFeatureFusion", "MultiScaleLocalFeatures"]
 
@@ -28,9 +28,23 @@ class EdgeBlock(nn.Module):
         self.phi1 = mlp1d((c_in, c_out))
         self.body = mlp2d((3 * c_out, c_out, c_out))
         self.short = nn.Conv2d(3 * c_out, c_out, 1, bias=False)
+        self._factored = None  # set by factor_() for inference
+
+    def factor_(self) -> None:
+        """Per-point factorisation of the first body layer and the shortcut (see :func:`ocmg_o3d._nn.factor_edge_layers`)."""
+        w, b = pointwise_weight(self.body[0])
+        ws, bs = pointwise_weight(self.short)
+        c = w.shape[1] // 3  # edge feature (centre, neighbour, centre - neighbour), c channels each
+        wc = torch.cat([w[:, :c] + w[:, 2 * c:], ws[:, :c] + ws[:, 2 * c:]])
+        wn = torch.cat([w[:, c:2 * c] - w[:, 2 * c:], ws[:, c:2 * c] - ws[:, 2 * c:]])
+        self._factored = (wc, wn, torch.cat([b, bs]), w.shape[0])
 
     def forward(self, f: torch.Tensor, idx: torch.Tensor) -> torch.Tensor:
         h = self.phi1(f)
+        if self._factored is not None:
+            wc, wn, bias, c = self._factored
+            pre = gather(torch.matmul(wn, h), idx).add_((torch.matmul(wc, h) + bias[:, None]).unsqueeze(-1))
+            return torch.relu((self.body[1:](pre[:, :c]) + pre[:, c:]).amax(dim=-1))  # relu commutes with max
         nb = gather(h, idx)
         centre = h.unsqueeze(-1).expand_as(nb)
         e = torch.cat([centre, nb, centre - nb], dim=1)

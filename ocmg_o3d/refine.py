@@ -56,12 +56,13 @@ PRECISIONS = ("float32", "bfloat16")
 
 
 def _inference_net(net):
-    """A private eval-mode copy of ``net``: BatchNorm folded into the layers before it, 1x1 convs as matmuls."""
+    """A private eval-mode copy of ``net``: BatchNorm folded into the layers before it, 1x1 convs as matmuls,
+    edge MLPs' first layers factored per point."""
     import copy
 
-    from ._nn import convs_to_matmul, fuse_batchnorm
+    from ._nn import convs_to_matmul, factor_edge_layers, fuse_batchnorm
 
-    return convs_to_matmul(fuse_batchnorm(copy.deepcopy(net).eval()))
+    return factor_edge_layers(convs_to_matmul(fuse_batchnorm(copy.deepcopy(net).eval())))
 
 
 def select_queries(points: np.ndarray, k: int, *, seed: int = 0, tree=None) -> np.ndarray:

@@ -370,6 +370,8 @@ def test_inference_copy_matches_the_network():
     assert all(torch.equal(before[k], v) for k, v in net.state_dict().items()), "the caller's model was modified"
     assert not any(isinstance(m, (torch.nn.BatchNorm1d, torch.nn.BatchNorm2d)) for m in fast.modules())
     assert any(isinstance(m, PointwiseMatmul) for m in fast.modules())
+    factored = [type(m).__name__ for m in fast.modules() if getattr(m, "_factored", None) is not None]
+    assert "EdgeBlock" in factored and "HierarchyLayer" in factored, f"edge layers not factored: {factored}"
     rng = np.random.default_rng(0)
     patch = torch.from_numpy(rng.normal(size=(4, CPU.n_patch, 3)).astype(np.float32)) * 0.1
     sample = torch.from_numpy(rng.normal(size=(4, CPU.n_sample, 3)).astype(np.float32)) * 0.3
@@ -380,3 +382,34 @@ def test_inference_copy_matches_the_network():
     for key in ("normal", "logit_pos", "logit_neg"):
         worst = float((a[key] - b[key]).abs().max())
         assert worst <= 1e-4, f"{key}: inference copy differs by {worst:.2e} (tolerance 1e-4)"
+
+
+def test_factored_edge_layers_match_and_refuse_training_mode():
+    """Per-point factoring of the edge MLPs' first layer (with BatchNorm not folded) keeps the outputs."""
+    from ocmg_o3d._nn import factor_edge_layers, knn
+    from ocmg_o3d.hierarchy import HierarchyLayer
+    from ocmg_o3d.local_features import EdgeBlock
+
+    torch.manual_seed(1)
+    edge, odd, even = EdgeBlock(5, 12), HierarchyLayer(16, 8, 6, odd=True), HierarchyLayer(16, 8, 6, odd=False)
+    for m in (edge, odd, even):
+        with pytest.raises(ValueError, match="eval mode"):
+            factor_edge_layers(m.train())
+        m.eval()
+    f5, f16, g16, p, G = torch.randn(3, 5, 40), torch.randn(3, 16, 40), torch.randn(3, 16, 40), torch.randn(3, 3, 40), \
+        torch.randn(3, 8)
+    idx = knn(p, p, 7)
+
+    def outputs():
+        return [edge(f5, idx), *odd(p, f16, None, None, 20), *even(p, f16, g16, G, 20)]
+
+    with torch.no_grad():
+        ref = outputs()
+        for m in (edge, odd, even):
+            factor_edge_layers(m)
+        new = outputs()
+    assert edge._factored is not None and even._factored is not None
+    assert odd._factored is None  # odd layers stay per edge (factoring them was slower)
+    for i, (a, b) in enumerate(zip(ref, new)):
+        worst = float((a - b).abs().max())
+        assert worst <= 1e-5, f"output {i} differs by {worst:.2e} after factoring (tolerance 1e-5)"
