@@ -53,7 +53,7 @@ class HierarchyLayer(nn.Module):
         if self.odd:
             return
         w, b = pointwise_weight(self.phi7[0])
-        self._factored = (w[:, :3] + w[:, 3:6], w[:, 3:6], w[:, 6:], b)
+        self._factored = (w[:, :3], w[:, 3:6], w[:, 6:], b)  # W_c, W_r, W_f, b
 
     def forward(self, p, f, g_prev, G_prev, n_next: int):
         """
@@ -95,9 +95,9 @@ class HierarchyLayer(nn.Module):
 
     def _factored_local(self, p, f, p_next, idx, n_next):
         """:meth:`_local` of an even layer with ``phi7``'s first layer applied per point (same numbers)."""
-        w_centre, w_rel, w_f, b = self._factored
-        per_point = torch.matmul(w_rel, p) + torch.matmul(w_f, f)
-        centre = torch.matmul(w_centre - w_rel, p_next) + per_point[:, :, :n_next] + b[:, None]
+        w_c, w_r, w_f, b = self._factored
+        per_point = torch.matmul(w_r, p) + torch.matmul(w_f, f)  # W_r p_j + W_f f_j, subtracted per edge
+        centre = torch.matmul(w_c, p_next) + per_point[:, :, :n_next] + b[:, None]  # (W_c + W_r) p_i + W_f f_i + b
         pre = gather(per_point, idx).neg_().add_(centre.unsqueeze(-1))
         return self.phi7[1:](pre).amax(dim=-1)
 
