@@ -368,12 +368,13 @@ def estimate_initial_normals(points, *, k: int | None = None, k_mst: int | None 
     rows, cols = np.repeat(np.arange(n), kg), nbrs[:, 1:kg + 1].ravel()
     graph = coo_matrix((np.ones(len(rows)), (rows, cols)), shape=(n, n))
     n_comp, label = connected_components(graph, directed=False)
+    # each component's point indices (ascending), grouped once for the MST and the repair's outward test
+    members = np.split(np.argsort(label, kind="stable"), np.cumsum(np.bincount(label, minlength=n_comp))[:-1])
     # the k-th neighbour distance as a per-point area proxy for the volume test
     spacing = dist[:, kg]
     area = spacing * spacing
     flipped = 0
-    for c in range(n_comp):
-        sel = np.flatnonzero(label == c)
+    for c, sel in enumerate(members):
         p, g = uq[sel], guide[sel]
         g = _orient_o3d(p, g, k_mst, seed + c) if len(sel) >= _MIN_O3D_COMPONENT else _orient_small(p, g)
         if not _outward(p, g, area[sel]):
@@ -386,8 +387,7 @@ def estimate_initial_normals(points, *, k: int | None = None, k_mst: int | None 
     if sign_repair and stat <= _REPAIR_MAX_NOISE:
         before = normals.copy()
         normals *= repair_signs(uq, normals, neighbors=nbrs)[:, None]
-        for c in range(n_comp):  # a repaired component may have turned inward as a whole
-            sel = np.flatnonzero(label == c)
+        for sel in members:  # a repaired component may have turned inward as a whole
             if not _outward(uq[sel], normals[sel], area[sel]):
                 normals[sel] = -normals[sel]
                 flipped += 1

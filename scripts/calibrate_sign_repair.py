@@ -6,9 +6,10 @@
 
 For every protocol variant of every shape (100K points, seed 0) runs
 :func:`ocmg_o3d.estimate_initial_normals` with ``sign_repair=False`` and
-``True`` and writes, per cloud, the noise statistic, whether the repair was
-the default applies it (noise statistic at most the initialiser's threshold, 0.28), the
-oriented / unoriented RMSE of both and the points the repair flipped. With
+``True`` and writes, per cloud, the noise statistic, whether the default
+applies the repair (noise statistic at most the initialiser's threshold,
+0.28), the oriented / unoriented RMSE of both and the points the repair
+flipped. With
 ``--ungated`` the repair is forced on every cloud (the measurement the
 threshold was chosen from).
 """
