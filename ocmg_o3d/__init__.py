@@ -14,11 +14,11 @@ Public surface::
 Importing the package does no work and does not import Open3D or torch.
 """
 
-from . import metrics, pcpnet, protocol, shapes
+from .eval import metrics, pcpnet, protocol, shapes
 from .initializer import InitInfo, estimate_initial_normals, initial_normals
 from .cloud_io import read_cloud, write_cloud
-from .denoising import denoise
-from .reconstruction import reconstruct
+from .apps.denoising import denoise
+from .apps.reconstruction import reconstruct
 from .refine import NoModelError, refine_normals, refine_normals_array
 
 __version__ = "0.1.0"

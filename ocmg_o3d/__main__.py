@@ -1,4 +1,7 @@
-from .cli import main
+"""``python -m ocmg_o3d``: the ``ocmg-o3d`` command line."""
 import sys
 
-sys.exit(main())
+from .cli import main
+
+if __name__ == "__main__":
+    sys.exit(main())

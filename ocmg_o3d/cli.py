@@ -1,4 +1,4 @@
-"""Command line: ``ocmg-o3d {demo,init,refine,reconstruct,denoise,bench,train,gallery}``.
+"""Command line: ``ocmg-o3d {demo,init,refine,reconstruct,denoise,bench,train,ship-model,gallery}``.
 
 Exit codes: 0 success, 1 failure while running, 2 bad arguments or input.
 Errors go to stderr as one line.
@@ -20,7 +20,7 @@ def _demo(a) -> int:
     import open3d as o3d
     from tqdm import tqdm
 
-    from . import metrics, protocol
+    from .eval import metrics, protocol
     from .initializer import initial_normals
     from .refine import refine_normals
 
@@ -100,7 +100,7 @@ def _reconstruct(a) -> int:
     import open3d as o3d
 
     from .cloud_io import read_cloud
-    from .reconstruction import reconstruct
+    from .apps.reconstruction import reconstruct
 
     pcd = _normals_for(a, read_cloud(a.input))
     mesh = reconstruct(pcd, depth=a.depth, backend=a.backend, trim=a.trim)
@@ -113,7 +113,7 @@ def _reconstruct(a) -> int:
 
 def _denoise(a) -> int:
     from .cloud_io import read_cloud, write_cloud
-    from .denoising import denoise
+    from .apps.denoising import denoise
 
     pcd = _normals_for(a, read_cloud(a.input))
     res = denoise(pcd, iterations=a.iterations, k=a.k, seed=a.seed)
@@ -125,7 +125,7 @@ def _denoise(a) -> int:
 
 
 def _bench(a) -> int:
-    from . import bench, protocol
+    from .eval import bench, protocol
 
     ests = a.estimators.split(",")
     variants = a.variants.split(",")
@@ -155,7 +155,8 @@ def _bench(a) -> int:
 def _train(a) -> int:
     from dataclasses import asdict
 
-    from . import protocol, training
+    from .eval import protocol
+    from .net import training
 
     if a.threads is not None:
         if a.threads < 1:
@@ -190,8 +191,16 @@ def _train(a) -> int:
     return 0
 
 
+def _ship_model(a) -> int:
+    from .net.ship import ship_run
+
+    target = ship_run(a.run, a.dest)
+    print(f"shipped {target}, card {target.parent / 'README.md'}")
+    return 0
+
+
 def _gallery(a) -> int:
-    from .gallery import render_gallery
+    from .apps.gallery import render_gallery
 
     for p in render_gallery(a.out, shapes=tuple(a.shapes.split(",")), noise=a.noise, n_points=a.points,
                             seed=a.seed, model=a.model):
@@ -200,7 +209,7 @@ def _gallery(a) -> int:
 
 
 def _parser() -> argparse.ArgumentParser:
-    from .protocol import VARIANTS
+    from .eval.protocol import VARIANTS
 
     p = argparse.ArgumentParser(prog="ocmg-o3d", description="Oriented normals for Open3D point clouds.")
     sub = p.add_subparsers(dest="cmd", required=True)
@@ -297,6 +306,10 @@ def _parser() -> argparse.ArgumentParser:
     t.add_argument("--targets", default="cnd", choices=["cnd", "annotated"],
                    help="annotated: ablation without the CND-modified loss (each point's own annotated normal)")
     t.set_defaults(func=_train)
+    sm = sub.add_parser("ship-model", help="copy a finished training run's weights into the package, with a card")
+    sm.add_argument("run", help="training output folder (holds model.safetensors, log.jsonl, COMMAND)")
+    sm.add_argument("--dest", default=None, help="weights folder (default: the package's ocmg_o3d/weights)")
+    sm.set_defaults(func=_ship_model)
     g = sub.add_parser("gallery", help="render result pictures headless (OffscreenRenderer)")
     g.add_argument("--out", default="gallery")
     g.add_argument("--shapes", default="cube_analytic_smooth,torus_analytic")

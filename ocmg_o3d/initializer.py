@@ -2,15 +2,22 @@
 
 Pipeline, all in float64 on a recentred, unit-diagonal copy of the points:
 
-1. exact duplicates are merged (their normal is shared);
+1. exact duplicates are merged (their normal is shared); *isolated points*
+   (:func:`isolated_points`: groups of fewer than 8 points that the 8-nearest-
+   neighbour graph, cut where an edge is more than 4x the local spacing,
+   leaves apart, such as flying pixels) are left out: the rest is computed
+   as without them, and each takes its nearest other point's normal;
 2. the neighbourhood size ``k`` comes from the data: a noise statistic
    (thickness of small neighbourhoods, :func:`noise_statistic`) is mapped to
    ``k`` by a rule fitted on the train split (:func:`choose_k`);
-3. PCA normals with Open3D's KD-tree (``estimate_normals``);
+3. PCA normals with Open3D's KD-tree (``estimate_normals``); a connected
+   component more than 1e4 times smaller than the cloud is estimated again in
+   its own frame (Open3D's one-pass covariance loses its digits there);
 4. signs: smoother *guide* normals (PCA at ``k_orient = 112``) are oriented
    per connected component of the k-nearest-neighbour graph with Open3D's
    ``orient_normals_consistent_tangent_plane`` (Hoppe's MST, graph k=10),
-   run on a copy jittered by 1e-6 of the diagonal, which avoids qhull's
+   run in the component's own frame (centred, unit diagonal: qhull's
+   tolerances are relative to the coordinates) on a copy jittered by 1e-6, which avoids qhull's
    degenerate and very slow cases on planar parts (DESIGN.md: 249 s -> 4 s on 100K points of fandisk);
 5. each component's guide is flipped as a whole to point outward, judged by
    the sign of its divergence-theorem volume ``sum_i (p_i - c) . n_i a_i``;
@@ -26,7 +33,7 @@ Pipeline, all in float64 on a recentred, unit-diagonal copy of the points:
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 from scipy.sparse import coo_matrix
@@ -35,7 +42,8 @@ from scipy.spatial import cKDTree
 
 from ._validation import as_points, check_spans_plane
 
-__all__ = ["InitInfo", "noise_statistic", "choose_k", "repair_signs", "estimate_initial_normals", "initial_normals"]
+__all__ = ["InitInfo", "noise_statistic", "choose_k", "repair_signs", "isolated_points", "estimate_initial_normals",
+           "initial_normals"]
 
 #: Points per component below which Open3D's MST is not used (own MST instead).
 _MIN_O3D_COMPONENT = 64
@@ -56,6 +64,12 @@ _REPAIR_CHUNK = 1 << 20
 #: low-noise and density variants (PCA k 12-40 there) and hurt the med / high ones (k 171-273), where
 #: neighbour pairs no longer tell along-surface from across; 0.28 maps to k = 86 (choose_k)
 _REPAIR_MAX_NOISE = 0.28
+#: isolated points: a k-NN edge (k = _GRAPH_K) is kept while no longer than this times the smaller of its two
+#: points' k-th neighbour distances; groups of fewer than _GRAPH_K points it leaves apart are isolated
+_ISOLATION_RATIO = 4.0
+#: components whose extent is below this fraction of the cloud's diagonal get their PCA in their own frame
+#: (where Open3D's one-pass covariance starts to lose digits; no cloud of the benchmark has one)
+_OWN_FRAME_EXTENT = 1e-4
 
 
 @dataclass(frozen=True)
@@ -80,6 +94,10 @@ class InitInfo:
         the sign repair).
     repaired_points : int
         Points whose sign the sign repair changed (0 with ``sign_repair=False``).
+    n_isolated : int
+        Isolated points (flying pixels, strays far from everything) left out
+        of the estimate; each took its nearest other point's normal. The
+        other fields describe the cloud without them.
     """
 
     k: int
@@ -89,6 +107,7 @@ class InitInfo:
     n_components: int
     flipped_components: int
     repaired_points: int = 0
+    n_isolated: int = 0
 
 
 def noise_statistic(points: np.ndarray, *, seed: int = 0, n_queries: int = 2000,
@@ -266,9 +285,14 @@ def _orient_small(points: np.ndarray, normals: np.ndarray) -> np.ndarray:
 def _orient_o3d(points: np.ndarray, normals: np.ndarray, k_mst: int, seed: int) -> np.ndarray:
     import open3d as o3d
 
-    diag = float(np.linalg.norm(np.ptp(points, axis=0)))
+    # in the component's own frame (centred, unit diagonal): qhull's tolerances are relative to the largest
+    # coordinate, so a component far from the cloud's centre and small against its extent gave
+    # "QH6239 precision error" in the cloud's frame
+    lo, hi = points.min(axis=0), points.max(axis=0)
+    diag = float(np.linalg.norm(hi - lo))
+    local = (points - (lo + hi) / 2.0) / (diag if diag > 0 else 1.0)
     rng = np.random.default_rng(seed)
-    jittered = points + rng.normal(scale=1e-6 * max(diag, 1e-12), size=points.shape)
+    jittered = local + rng.normal(scale=1e-6, size=points.shape)
     pc = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(jittered))
     pc.normals = o3d.utility.Vector3dVector(normals)
     pc.orient_normals_consistent_tangent_plane(int(min(k_mst, len(points) - 1)))
@@ -339,9 +363,79 @@ def estimate_initial_normals(points, *, k: int | None = None, k_mst: int | None 
     """
     pts = as_points(points, min_points=3)
     check_spans_plane(pts)
-    for name, val in (("k", k), ("k_mst", k_mst), ("k_orient", k_orient)):
-        if val is not None and (int(val) != val or val < 3):
+    _check_sizes(k=k, k_mst=k_mst, k_orient=k_orient)
+    return _initial_normals(pts, k=k, k_mst=k_mst, k_orient=k_orient, sign_repair=sign_repair, seed=seed,
+                            return_info=return_info)
+
+
+def _check_sizes(**sizes) -> None:
+    for name, val in sizes.items():
+        if val is not None and (isinstance(val, bool) or int(val) != val or val < 3):
             raise ValueError(f"{name} must be an integer >= 3; got {val!r}")
+
+
+def _isolated(uq: np.ndarray, dist: np.ndarray, nbrs: np.ndarray, k: int = _GRAPH_K) -> np.ndarray:
+    """Mask of isolated points among distinct points ``uq``, from their sorted nearest neighbours.
+
+    The ``k``-nearest-neighbour graph keeps an edge ``(i, j)`` only when
+    ``|p_i - p_j| <= 4 min(r_i, r_j)``, ``r`` the distance to the ``k``-th
+    neighbour; points in groups of fewer than ``k`` that it leaves apart
+    (flying pixels, a stray point far away) are isolated. All ``False`` when
+    fewer than 3 points, or points not spanning a plane, would remain.
+    """
+    n = len(uq)
+    if n <= k or dist.shape[1] <= k:
+        return np.zeros(n, dtype=bool)
+    r = dist[:, k]
+    rows = np.repeat(np.arange(n), k)
+    cols = nbrs[:, 1:k + 1].ravel()
+    keep = dist[:, 1:k + 1].ravel() <= _ISOLATION_RATIO * np.minimum(r[rows], r[cols])
+    _, label = connected_components(coo_matrix((np.ones(int(keep.sum())), (rows[keep], cols[keep])), shape=(n, n)),
+                                    directed=False)
+    iso = np.bincount(label)[label] < k
+    rest = uq[~iso]
+    if not iso.any() or len(rest) < 3:
+        return np.zeros(n, dtype=bool)
+    try:
+        check_spans_plane(rest)
+    except ValueError:
+        return np.zeros(n, dtype=bool)
+    return iso
+
+
+def isolated_points(points: np.ndarray) -> np.ndarray:
+    """Mask ``(N,) bool`` of isolated points of validated ``(N, 3) float64`` points (see :func:`_isolated`).
+
+    Exact duplicates count as one point. Scale invariant.
+    """
+    uq, inverse = np.unique(points, axis=0, return_inverse=True)
+    dist, nbrs = cKDTree(uq).query(uq, k=min(_GRAPH_K + 1, len(uq)))
+    return _isolated(uq, np.asarray(dist).reshape(len(uq), -1), np.asarray(nbrs).reshape(len(uq), -1))[
+        inverse.reshape(-1)]
+
+
+def fill_isolated(points: np.ndarray, keep: np.ndarray, *values: np.ndarray) -> tuple:
+    """Arrays over all points from arrays over ``points[keep]``: isolated points take their nearest kept point's row."""
+    _, j = cKDTree(points[keep]).query(points[~keep])
+    src = np.flatnonzero(keep)[j]
+    out = []
+    for v in values:
+        full = np.empty((len(points),) + v.shape[1:], dtype=v.dtype)
+        full[keep] = v
+        full[~keep] = full[src]
+        out.append(full)
+    return tuple(out)
+
+
+def _initial_normals(pts: np.ndarray, *, k: int | None = None, k_mst: int | None = None,
+                     k_orient: int | None = None, sign_repair: bool = True, seed: int = 0,
+                     return_info: bool = False, drop_isolated: bool = True):
+    """:func:`estimate_initial_normals` on validated points (finite ``(N, 3) float64``, N >= 3, spanning a plane).
+
+    With ``drop_isolated``, isolated points (:func:`_isolated`) are left out:
+    the others get the normals they would get without them, each isolated
+    point its nearest other point's normal.
+    """
     lo, hi = pts.min(axis=0), pts.max(axis=0)
     centre = (lo + hi) / 2.0
     scale = float(np.linalg.norm(hi - lo))
@@ -351,25 +445,44 @@ def estimate_initial_normals(points, *, k: int | None = None, k_mst: int | None 
     n = len(uq)
     if n < 3:
         raise ValueError(f"points have only {n} distinct positions; need at least 3")
+    dist, nbrs = cKDTree(uq).query(uq, k=min(max(_GRAPH_K, _REPAIR_K) + 1, n))
+    if drop_isolated:
+        iso = _isolated(uq, dist, nbrs)[inverse]
+        if iso.any():
+            res = _initial_normals(pts[~iso], k=k, k_mst=k_mst, k_orient=k_orient, sign_repair=sign_repair,
+                                   seed=seed, return_info=return_info)
+            normals, info = res if return_info else (res, None)
+            out, = fill_isolated(pts, ~iso, normals)
+            if return_info:
+                return out, replace(info, n_isolated=info.n_isolated + int(iso.sum()))
+            return out
     stat = float("nan")
     if k is None or sign_repair:
         stat = noise_statistic(uq, seed=seed)
     if k is None:
         k = choose_k(stat, n)
     k = int(min(k, n))
-    normals = _pca_o3d(uq, max(k, 3))
     # the default guide size is capped like k (a fifth of a small cloud); an explicit one is kept
     k_orient = int(min(k_orient, n) if k_orient is not None else min(_K_ORIENT, max(k, n // 5)))
     k_mst = int(min(k_mst if k_mst is not None else _K_MST, n - 1))
+    normals = _pca_o3d(uq, max(k, 3))
     guide = normals.copy() if k_orient == k else _pca_o3d(uq, max(k_orient, 3))
 
-    dist, nbrs = cKDTree(uq).query(uq, k=min(max(_GRAPH_K, _REPAIR_K) + 1, n))
     kg = min(_GRAPH_K, n - 1)
     rows, cols = np.repeat(np.arange(n), kg), nbrs[:, 1:kg + 1].ravel()
     graph = coo_matrix((np.ones(len(rows)), (rows, cols)), shape=(n, n))
     n_comp, label = connected_components(graph, directed=False)
     # each component's point indices (ascending), grouped once for the MST and the repair's outward test
     members = np.split(np.argsort(label, kind="stable"), np.cumsum(np.bincount(label, minlength=n_comp))[:-1])
+    for sel in members:
+        # Open3D's PCA sums x x^T before subtracting the mean: in the cloud's frame, a component far smaller
+        # than the cloud loses its covariance to rounding (a 1e-3 sphere beside a 1e3 one: 34 deg off);
+        # such components are estimated again in their own frame
+        ext = float(np.linalg.norm(np.ptp(uq[sel], axis=0)))
+        if len(sel) >= 3 and 0 < ext < _OWN_FRAME_EXTENT:
+            local = (uq[sel] - uq[sel].mean(axis=0)) / ext
+            normals[sel] = _pca_o3d(local, max(min(k, len(sel)), 3))
+            guide[sel] = normals[sel] if k_orient == k else _pca_o3d(local, max(min(k_orient, len(sel)), 3))
     # the k-th neighbour distance as a per-point area proxy for the volume test
     spacing = dist[:, kg]
     area = spacing * spacing
@@ -434,5 +547,7 @@ def initial_normals(pcd, *, k: int | None = None, k_mst: int | None = None, k_or
     from ._o3d import cloud_points, with_normals
 
     pts = cloud_points(pcd, min_points=3)
-    return with_normals(pcd, estimate_initial_normals(pts, k=k, k_mst=k_mst, k_orient=k_orient,
-                                                       sign_repair=sign_repair, seed=seed))
+    check_spans_plane(pts)
+    _check_sizes(k=k, k_mst=k_mst, k_orient=k_orient)
+    return with_normals(pcd, _initial_normals(pts, k=k, k_mst=k_mst, k_orient=k_orient, sign_repair=sign_repair,
+                                              seed=seed))

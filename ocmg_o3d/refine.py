@@ -25,8 +25,8 @@ def shipped_weights_path() -> Path:
 
 
 def _resolve_model(model):
-    from .checkpoint import load_weights
-    from .network import OCMGNet
+    from .net.checkpoint import load_weights
+    from .net.network import OCMGNet
 
     if model is None:
         path = shipped_weights_path()
@@ -60,7 +60,7 @@ def _inference_net(net):
     edge MLPs' first layers factored per point."""
     import copy
 
-    from ._nn import convs_to_matmul, factor_edge_layers, fuse_batchnorm
+    from .net._nn import convs_to_matmul, factor_edge_layers, fuse_batchnorm
 
     return factor_edge_layers(convs_to_matmul(fuse_batchnorm(copy.deepcopy(net).eval())))
 
@@ -166,6 +166,18 @@ def refine_normals_array(points, *, init=None, model=None, mode: str = "fast", b
         heads chose) and ``s`` their sign decision: 1 when all patches agree
         decisively, near 0 when they disagree or hesitate.
     """
+    _check_options(mode=mode, batch_size=batch_size, flip_margin=flip_margin, max_tile_points=max_tile_points,
+                   precision=precision)
+    pts = as_points(points, min_points=3)
+    check_spans_plane(pts)
+    if init is not None:
+        init = as_normals(init, len(pts), name="init")
+    return _refine_array(pts, init, model=model, mode=mode, batch_size=int(batch_size), seed=seed,
+                         flip_margin=float(flip_margin), max_tile_points=max_tile_points, precision=precision,
+                         progress=progress)
+
+
+def _check_options(*, mode, batch_size, flip_margin, max_tile_points, precision) -> None:
     if mode not in MODES:
         raise ValueError(f"mode must be one of {sorted(MODES)}; got {mode!r}")
     if isinstance(batch_size, bool) or int(batch_size) != batch_size or batch_size < 1:
@@ -176,21 +188,22 @@ def refine_normals_array(points, *, init=None, model=None, mode: str = "fast", b
         raise ValueError(f"max_tile_points must be None or an integer >= 1000; got {max_tile_points!r}")
     if precision not in PRECISIONS:
         raise ValueError(f"precision must be one of {PRECISIONS}; got {precision!r}")
-    pts = as_points(points, min_points=3)
-    check_spans_plane(pts)
+
+
+def _refine_array(pts: np.ndarray, init: np.ndarray | None, *, model, mode: str, batch_size: int, seed: int,
+                  flip_margin: float, max_tile_points: int | None, precision: str, progress: bool):
+    """:func:`refine_normals_array` on validated input: ``pts`` finite ``(N, 3) float64`` spanning a plane,
+    ``init`` None or unit ``(N, 3) float64``, options checked."""
     net = _inference_net(_resolve_model(model))
-    if init is not None:
-        init = as_normals(init, len(pts), name="init")
     if max_tile_points is None or len(pts) <= max_tile_points:
-        return _refine_cloud(pts, init, net, mode, int(batch_size), seed, float(flip_margin), progress,
-                             precision=precision)
+        return _refine_cloud(pts, init, net, mode, batch_size, seed, flip_margin, progress, precision=precision)
     from .tiling import patch_margin, process_in_tiles
 
     margin = patch_margin(pts, net.config.n_patch, seed=seed)
 
     def one_tile(p, idx):
-        return _refine_cloud(p, None if init is None else init[idx], net, mode, int(batch_size), seed,
-                             float(flip_margin), False, precision=precision)
+        return _refine_cloud(p, None if init is None else init[idx], net, mode, batch_size, seed, flip_margin,
+                             False, precision=precision)
 
     normals, conf, _ = process_in_tiles(pts, one_tile, max_points=int(max_tile_points), margin=margin,
                                         progress=progress)
@@ -199,7 +212,11 @@ def refine_normals_array(points, *, init=None, model=None, mode: str = "fast", b
 
 def _refine_cloud(pts, init, net, mode, batch_size, seed, flip_margin, progress, *, parts: bool = False,
                   precision: str = "float32"):
-    """:func:`refine_normals_array` on one validated cloud (or tile).
+    """:func:`refine_normals_array` on one validated cloud (or tile); ``init`` None or unit normals.
+
+    Isolated points (:func:`ocmg_o3d.initializer.isolated_points`) are left
+    out: the others get the normals they would get without them; each
+    isolated point its nearest other point's normal, with confidence 0.
 
     With ``parts``: ``(normals aligned with init (N,3), confidence-weighted vote (N,), confidence (N,))``
     instead, for calibrating ``flip_margin``.
@@ -207,13 +224,20 @@ def _refine_cloud(pts, init, net, mode, batch_size, seed, flip_margin, progress,
     import torch
     from tqdm import tqdm
 
-    from .initializer import estimate_initial_normals
-    from .patches import build_batch, prepare_cloud
+    from .initializer import _initial_normals, fill_isolated, isolated_points
+    from .net.patches import build_batch, prepared_cloud
 
+    iso = isolated_points(pts)
+    if iso.any():
+        keep = ~iso
+        res = _refine_cloud(pts[keep], None if init is None else init[keep], net, mode, batch_size, seed,
+                            flip_margin, progress, parts=parts, precision=precision)
+        res = fill_isolated(pts, keep, *res)
+        res[-1][iso] = 0.0
+        return res
     if init is None:
-        init = estimate_initial_normals(pts, seed=seed)
-    init = as_normals(init, len(pts), name="init")
-    cloud = prepare_cloud(pts, init)
+        init = _initial_normals(pts, seed=seed, drop_isolated=False)
+    cloud = prepared_cloud(pts, init)
     cfg = net.config
     n = len(pts)
     m = net.n_kept() if cfg.patch_to_patch else 1
@@ -342,15 +366,20 @@ def refine_normals(pcd, *, init=None, model=None, mode: str = "fast", batch_size
     """
     from ._o3d import cloud_normals, cloud_points, with_normals
 
+    _check_options(mode=mode, batch_size=batch_size, flip_margin=FLIP_MARGIN, max_tile_points=max_tile_points,
+                   precision=precision)
     pts = cloud_points(pcd, min_points=3)
+    check_spans_plane(pts)
     if isinstance(init, str):
         if init != "cloud":
             raise ValueError(f"init must be an array, 'cloud' or None; got {init!r}")
         init = cloud_normals(pcd)
         if init is None:
             raise ValueError("init='cloud' but pcd has no normals")
-    normals, conf = refine_normals_array(pts, init=init, model=model, mode=mode, batch_size=batch_size,
-                                         seed=seed, max_tile_points=max_tile_points, precision=precision,
-                                         progress=progress)
+    if init is not None:
+        init = as_normals(init, len(pts), name="init")
+    normals, conf = _refine_array(pts, init, model=model, mode=mode, batch_size=int(batch_size), seed=seed,
+                                  flip_margin=FLIP_MARGIN, max_tile_points=max_tile_points, precision=precision,
+                                  progress=progress)
     out = with_normals(pcd, normals)
     return (out, conf) if return_confidence else out

@@ -16,9 +16,9 @@ import numpy as np
 from scipy.spatial import cKDTree
 from tqdm import tqdm
 
-from ocmg_o3d import protocol
-from ocmg_o3d.bench import get_estimator
-from ocmg_o3d.denoising import denoise_points
+from ocmg_o3d.eval import protocol
+from ocmg_o3d.eval.bench import get_estimator
+from ocmg_o3d.apps.denoising import denoise_points
 
 
 def chamfer(a, b, diag):

@@ -18,8 +18,9 @@ import numpy as np
 from scipy.spatial import cKDTree
 from tqdm import tqdm
 
-from ocmg_o3d import protocol, reconstruct
-from ocmg_o3d.bench import get_estimator
+from ocmg_o3d.eval import protocol
+from ocmg_o3d import reconstruct
+from ocmg_o3d.eval.bench import get_estimator
 
 TAU = 0.005
 

@@ -1,4 +1,4 @@
-"""Ablations of the CPU model (the paper's Table, part (a) and (e)), each trained with the same budget.
+"""BENCHMARKS.md section 4c: ablations of the CPU model (the paper's Table, part (a) and (e)), each trained with the same budget.
 
     python scripts/ablations.py --steps 450 --out runs/ablations --cache runs/cache --threads 2 \\
         --eval-names abc_00994122,genus3,pcpnet_cube_analytic_sharp,smooth_feature --eval-points 100000 \\
@@ -20,7 +20,7 @@ validation numbers) instead of training it again, after checking that its record
 logged losses exactly).
 
 Then scores each on test-split clouds (never trained on) with the protocol's
-metrics (:func:`ocmg_o3d.metrics.score`), one patch per query (the paper's
+metrics (:func:`ocmg_o3d.eval.metrics.score`), one patch per query (the paper's
 protocol, not the shipped fast mode's propagation), in two ways: the
 unoriented prediction signed like the initial normal (what the shipped
 ``flip_margin=1`` does) and the network's own orientation (its sign heads).
@@ -46,7 +46,8 @@ ABLATIONS = {  # name: (config, init_signs, targets)
 
 
 def _train_all(a, names) -> dict:
-    from ocmg_o3d import protocol, training
+    from ocmg_o3d.eval import protocol
+    from ocmg_o3d.net import training
 
     all_names = [s.name for s in protocol.list_shapes("train", names=a.names.split(",") if a.names else None)]
     val_names = training.default_val_names(all_names)
@@ -97,7 +98,7 @@ def reused_run(weights: Path, settings) -> dict:
     """
     from dataclasses import asdict
 
-    from ocmg_o3d.training import recorded_settings
+    from ocmg_o3d.net.training import recorded_settings
 
     meta_path = weights.with_suffix(".json")
     if not weights.is_file() or not meta_path.is_file():
@@ -118,7 +119,7 @@ def _query_normals(net, s, start, queries, seed):
     """The network's oriented normal and its unoriented normal signed like ``start``, per query (one patch each)."""
     import torch
 
-    from ocmg_o3d.patches import build_batch, prepare_cloud
+    from ocmg_o3d.net.patches import build_batch, prepare_cloud
 
     cloud = prepare_cloud(s.points, start)
     rng = np.random.default_rng([seed, 1])
@@ -137,8 +138,9 @@ def _query_normals(net, s, start, queries, seed):
 
 
 def _evaluate(a, names) -> dict:
-    from ocmg_o3d import metrics, protocol, training
-    from ocmg_o3d.checkpoint import load_weights
+    from ocmg_o3d.eval import metrics, protocol
+    from ocmg_o3d.net import training
+    from ocmg_o3d.net.checkpoint import load_weights
     from ocmg_o3d.initializer import estimate_initial_normals
     from ocmg_o3d.refine import _inference_net
 

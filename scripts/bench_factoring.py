@@ -1,11 +1,11 @@
-"""Refinement time with and without the per-point factoring of the edge MLPs, in one process.
+"""BENCHMARKS.md section 5: refinement time with and without the per-point factoring of the edge MLPs, in one process.
 
     python scripts/bench_factoring.py --names fertility --variant med --repeats 3
 
 Times :func:`ocmg_o3d.refine.refine_normals_array` (initial normals computed
 once, outside the timing) alternately with the shipped inference copy and
 with one whose edge layers are left unfactored
-(:func:`ocmg_o3d._nn.factor_edge_layers` skipped), and reports the median
+(:func:`ocmg_o3d.net._nn.factor_edge_layers` skipped), and reports the median
 seconds of each and the largest angle between their normals.
 """
 from __future__ import annotations
@@ -17,14 +17,14 @@ from unittest import mock
 
 import numpy as np
 
-from ocmg_o3d import protocol
+from ocmg_o3d.eval import protocol
 from ocmg_o3d.initializer import estimate_initial_normals
 from ocmg_o3d.refine import refine_normals_array
 
 
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--shapes", default="test", help="split or folder (see ocmg_o3d.protocol.list_shapes)")
+    ap.add_argument("--shapes", default="test", help="split or folder (see ocmg_o3d.eval.protocol.list_shapes)")
     ap.add_argument("--names", default="fertility", help="comma-separated shape names")
     ap.add_argument("--variant", default="med")
     ap.add_argument("--points", type=int, default=100_000)
@@ -40,7 +40,7 @@ def main(argv=None) -> int:
         for _ in range(a.repeats):
             for name in times:  # alternated, so both see the same machine state
                 skip = name == "unfactored"
-                with mock.patch("ocmg_o3d._nn.factor_edge_layers", lambda m: m) if skip else nullcontext():
+                with mock.patch("ocmg_o3d.net._nn.factor_edge_layers", lambda m: m) if skip else nullcontext():
                     t0 = time.perf_counter()
                     normals[name] = refine_normals_array(s.points, init=init, seed=a.seed)[0]
                     times[name].append(time.perf_counter() - t0)

@@ -1,4 +1,4 @@
-"""Time and peak memory of refine_normals on large clouds (each size in its own process).
+"""BENCHMARKS.md section 6: time and peak memory of refine_normals on large clouds (each size in its own process).
 
     python scripts/bench_large.py --sizes 100000,1000000 --out benchmarks/large_clouds.md
 
@@ -19,7 +19,7 @@ from pathlib import Path
 CHILD = r"""
 import json, resource, sys, time
 import numpy as np
-from ocmg_o3d import metrics, protocol
+from ocmg_o3d.eval import metrics, protocol
 n, method, tile = int(sys.argv[1]), sys.argv[2], sys.argv[3]
 (s,) = protocol.make_variants("torus_analytic", ("low",), n_points=n, seed=0)
 t0 = time.perf_counter()
@@ -27,7 +27,7 @@ if method == "ocmg":
     from ocmg_o3d.refine import refine_normals_array
     normals = refine_normals_array(s.points, max_tile_points=None if tile == "none" else int(tile))[0]
 else:
-    from ocmg_o3d.bench import get_estimator
+    from ocmg_o3d.eval.bench import get_estimator
     normals = get_estimator(method).fn(s.points, 0)
 dt = time.perf_counter() - t0
 sub = np.random.default_rng(0).choice(n, size=min(n, 20000), replace=False)

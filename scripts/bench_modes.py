@@ -1,4 +1,4 @@
-"""Seconds vs error of the inference modes, on 2 CPU cores in one process.
+"""BENCHMARKS.md section 5: seconds vs error of the inference modes, on 2 CPU cores in one process.
 
 Runs Open3D PCA+MST baselines, the initialiser and ``ocmg`` in each mode on
 the same protocol clouds, one after the other in this process (torch uses
@@ -34,7 +34,7 @@ def main(argv=None) -> int:
 
     import torch
 
-    from ocmg_o3d import bench, protocol
+    from ocmg_o3d.eval import bench, protocol
 
     shapes = protocol.list_shapes(a.shapes, names=a.names.split(",") if a.names else None)
     if not a.names:

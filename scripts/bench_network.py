@@ -1,7 +1,8 @@
-"""Measure OCMG-Net speed on this machine: forward time per query point and
-projected seconds per 100K points for each configuration, training
-throughput, patch-building cost, and Open3D PCA+MST (k=30) on 100K points
-timed in the same run as the reference.
+"""BENCHMARKS.md section 2: OCMG-Net speed on this machine, per configuration, against Open3D PCA+MST in the same run.
+
+Forward time per query point and projected seconds per 100K points for each configuration, training
+throughput, patch-building cost, and Open3D PCA+MST (k=30) on 100K points timed in the same run as the
+reference.
 
     python scripts/bench_network.py --out out/network_speed.md
 """
@@ -13,12 +14,12 @@ import time
 import numpy as np
 import torch
 
-from ocmg_o3d import protocol
-from ocmg_o3d.bench import get_estimator
+from ocmg_o3d.eval import protocol
+from ocmg_o3d.eval.bench import get_estimator
 from ocmg_o3d.initializer import estimate_initial_normals
-from ocmg_o3d.losses import total_loss
-from ocmg_o3d.network import CPU, PAPER, OCMGNet, count_parameters
-from ocmg_o3d.patches import build_batch, prepare_cloud
+from ocmg_o3d.net.losses import total_loss
+from ocmg_o3d.net.network import CPU, PAPER, OCMGNet, count_parameters
+from ocmg_o3d.net.patches import build_batch, prepare_cloud
 
 
 def timed(fn, repeats):

@@ -1,4 +1,4 @@
-"""Choose refine's ``flip_margin`` on held-apart *train* shapes (never the test split).
+"""BENCHMARKS.md section 4: choose refine's ``flip_margin`` on held-apart *train* shapes (never the test split).
 
     python scripts/calibrate_flip.py --model runs/cpu-p2p-res/model.safetensors \\
         --names benchy3d,casting,feline,skull --variants clean,med,gradient --out benchmarks/calibrate_flip.tsv
@@ -28,7 +28,8 @@ def main(argv=None) -> int:
     ap.add_argument("--out", default="out/calibrate_flip.tsv")
     a = ap.parse_args(argv)
 
-    from ocmg_o3d import metrics, training
+    from ocmg_o3d.eval import metrics
+    from ocmg_o3d.net import training
     from ocmg_o3d.refine import DEFAULT_BATCH, _inference_net, _refine_cloud, _resolve_model
 
     net = _inference_net(_resolve_model(a.model))

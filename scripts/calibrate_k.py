@@ -1,4 +1,4 @@
-"""Calibrate the data-driven PCA neighbourhood size on the *train* split.
+"""BENCHMARKS.md section 1 (how the settings were chosen): calibrate the data-driven PCA neighbourhood size on the *train* split.
 
 For every train shape and protocol variant this prints the noise statistic
 the initialiser measures (``ocmg_o3d.initializer.noise_statistic``) and the
@@ -16,9 +16,9 @@ import numpy as np
 from scipy.spatial import cKDTree
 from tqdm import tqdm
 
-from ocmg_o3d import protocol
+from ocmg_o3d.eval import protocol
 from ocmg_o3d.initializer import noise_statistic
-from ocmg_o3d.metrics import angle_errors, rmse
+from ocmg_o3d.eval.metrics import angle_errors, rmse
 
 K_GRID = (8, 12, 16, 24, 32, 48, 64, 96, 128, 192, 256, 384)
 

@@ -1,4 +1,4 @@
-"""Compare orientation settings of the initialiser on train shapes.
+"""BENCHMARKS.md section 1 (how the settings were chosen): compare orientation settings of the initialiser on train shapes.
 
 For each cloud: oriented RMSE with (guide k, MST k) in OPTIONS, where guide
 k = 0 means "orient the fine normals themselves". This is how the default
@@ -12,7 +12,7 @@ import argparse
 
 import numpy as np
 
-from ocmg_o3d import metrics, protocol
+from ocmg_o3d.eval import metrics, protocol
 from ocmg_o3d.initializer import estimate_initial_normals
 
 OPTIONS = ((0, 20), (112, 10), (112, 20), (64, 10), (64, 20), (200, 10))

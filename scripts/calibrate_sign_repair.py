@@ -1,4 +1,4 @@
-"""Measure the initialiser's sign repair on *train* shapes (never the test split).
+"""BENCHMARKS.md section 1 (how the settings were chosen): measure the initialiser's sign repair on *train* shapes.
 
     python scripts/calibrate_sign_repair.py \\
         --names abc_00016513,armadillo,bamboo_pen,block,bunny,casting,cup,dragon,fandisk,kitten \\
@@ -34,7 +34,8 @@ def main(argv=None) -> int:
 
     from tqdm import tqdm
 
-    from ocmg_o3d import initializer, metrics, protocol
+    from ocmg_o3d import initializer
+    from ocmg_o3d.eval import metrics, protocol
 
     threshold = initializer._REPAIR_MAX_NOISE
     if a.ungated:

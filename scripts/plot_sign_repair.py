@@ -1,4 +1,4 @@
-"""Render the initialiser's oriented error without and with its sign repair (headless).
+"""BENCHMARKS.md section 1 (sign repair pictures): render the initialiser's oriented error without and with its sign repair.
 
     python scripts/plot_sign_repair.py --shapes train --name bunny --variant gradient \\
         --out gallery/sign_repair_bunny_gradient.png
@@ -26,8 +26,8 @@ def main(argv=None) -> int:
     ap.add_argument("--out", default="out/sign_repair.png")
     a = ap.parse_args(argv)
 
-    from ocmg_o3d import metrics, protocol
-    from ocmg_o3d.gallery import Renderer, _panel, error_colors, normal_colors
+    from ocmg_o3d.eval import metrics, protocol
+    from ocmg_o3d.apps.gallery import Renderer, _panel, error_colors, normal_colors
     from ocmg_o3d.initializer import estimate_initial_normals
 
     shape = protocol.list_shapes(a.shapes, names=[a.name])[0]

@@ -5,9 +5,9 @@ import numpy as np
 import pytest
 import torch
 
-from ocmg_o3d import losses, training
-from ocmg_o3d.checkpoint import load_weights, save_checkpoint
-from ocmg_o3d.network import ADDED_KEYS, CPU, CPU_P2P_RES, CPU_P2P_RES_NOAUG, OCMGNet, config_from_dict
+from ocmg_o3d.net import losses, training
+from ocmg_o3d.net.checkpoint import load_weights, save_checkpoint
+from ocmg_o3d.net.network import ADDED_KEYS, CPU, CPU_P2P_RES, CPU_P2P_RES_NOAUG, OCMGNet, config_from_dict
 
 
 def _inputs(cfg, b=4, seed=0):
@@ -80,7 +80,7 @@ def test_random_init_signs_keep_directions_and_are_seeded(analytic_clouds):
 
 
 def test_annotated_targets_are_each_points_own_normal(analytic_clouds):
-    from ocmg_o3d import protocol
+    from ocmg_o3d.eval import protocol
 
     s = next(protocol.make_variants("sphere_analytic", ("med",), n_points=1500, seed=3))
     an, cnd = analytic_clouds["annotated"], analytic_clouds["base"]

@@ -3,7 +3,7 @@ import numpy as np
 import pytest
 
 from ocmg_o3d import denoise, reconstruct
-from ocmg_o3d.denoising import denoise_points
+from ocmg_o3d.apps.denoising import denoise_points
 
 from conftest import sphere_points
 
@@ -153,7 +153,7 @@ def test_headless_render_in_subprocess(tmp_path):
 
     code = textwrap.dedent(f"""
         import numpy as np
-        from ocmg_o3d.gallery import Renderer, normal_colors
+        from ocmg_o3d.apps.gallery import Renderer, normal_colors
         rng = np.random.default_rng(0)
         p = rng.normal(size=(8000, 3)); p /= np.linalg.norm(p, axis=1, keepdims=True)
         r = Renderer(200, 160)

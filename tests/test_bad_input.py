@@ -84,6 +84,24 @@ a, va = ball(3000); b, vb = ball(3000, c=(5, 0, 0), r=0.5)
 n = oc.refine_normals_array(np.r_[a, b])[0]
 assert outward(n[:3000], va) > 0.99 and outward(n[3000:], vb) > 0.99, (outward(n[:3000], va), outward(n[3000:], vb))
 print('OK')""", "OK"),
+    ("outlier_far", """
+p, v = ball(20000)
+far = np.r_[p, [[1e9, 0, 0]]]
+n, conf = oc.refine_normals_array(far)
+alone = oc.refine_normals_array(p)[0]
+assert n.shape == (20001, 3) and np.isfinite(n).all() and abs(np.linalg.norm(n[-1]) - 1) < 1e-9
+assert outward(n[:-1], v) > 0.99, outward(n[:-1], v)  # measured before the fix: 48.9 % outward
+diff = np.degrees(np.arccos(np.clip(np.einsum('ij,ij->i', n[:-1], alone), -1, 1)))
+assert diff.max() < 1e-4, diff.max()  # every other point as without the outlier (float rounding: 1.7e-6 measured)
+assert conf[-1] == 0.0
+print('OK')""", "OK"),
+    ("tiny_and_huge_spheres", """
+a, va = ball(5000, r=1e-3); b, vb = ball(5000, c=(1e4, 0, 0), r=1e3)
+n = oc.refine_normals_array(np.r_[a, b])[0]  # leaked "QH6239 Qhull precision error" before the fix
+err = np.degrees(np.arccos(np.clip(np.einsum('ij,ij->i', n, np.r_[va, vb]), -1, 1)))
+assert err[:5000].mean() < 3 and err[5000:].mean() < 3, (err[:5000].mean(), err[5000:].mean())
+assert outward(n[:5000], va) > 0.99 and outward(n[5000:], vb) > 0.99, (outward(n[:5000], va), outward(n[5000:], vb))
+print('OK')""", "OK"),
     ("init_nan", "p, v = ball(800); v[5] = np.nan; oc.refine_normals(p, init=v)",
      ("ValueError", "init has 1 of 800 points with NaN or Inf")),
     ("init_zero", "p, v = ball(800); v[9] = 0; oc.refine_normals(p, init=v)",
@@ -105,11 +123,11 @@ p, _ = ball(500)
 oc.refine_normals(p, model=d / 'm.safetensors')""", ("ValueError", "does not match")),
     ("weights_mismatched", """
 import tempfile, pathlib
-from ocmg_o3d.checkpoint import load_weights, save_weights
-from ocmg_o3d.network import CPU, OCMGNet
+from ocmg_o3d.net.checkpoint import load_weights, save_weights
+from ocmg_o3d.net.network import CPU, OCMGNet
 d = pathlib.Path(tempfile.mkdtemp())
 save_weights(OCMGNet(CPU), d / 'm.safetensors')
-from ocmg_o3d.network import CPU_P2P
+from ocmg_o3d.net.network import CPU_P2P
 load_weights(d / 'm.safetensors', config=CPU_P2P)""", ("ValueError", "differs from the requested")),
     ("weights_junk", """
 import tempfile, pathlib, hashlib

@@ -112,8 +112,8 @@ def test_bench_ocmg_rows_reuse_their_start(tmp_path):
 
 def test_meshlab_estimator_orients_a_sphere():
     """The MeshLab normal source (for the refine-other-methods table) gives consistent normals on a sphere."""
-    from ocmg_o3d.bench import get_estimator
-    from ocmg_o3d.metrics import angle_errors
+    from ocmg_o3d.eval.bench import get_estimator
+    from ocmg_o3d.eval.metrics import angle_errors
 
     rng = np.random.default_rng(0)
     p = rng.normal(size=(5000, 3))

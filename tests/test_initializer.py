@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 import ocmg_o3d
-from ocmg_o3d import metrics, protocol
+from ocmg_o3d.eval import metrics, protocol
 from ocmg_o3d.initializer import choose_k, estimate_initial_normals, noise_statistic, repair_signs
 
 from conftest import sphere_points

@@ -1,8 +1,8 @@
 import numpy as np
 import pytest
 
-from ocmg_o3d import metrics
-from ocmg_o3d.protocol import Sample
+from ocmg_o3d.eval import metrics
+from ocmg_o3d.eval.protocol import Sample
 
 
 def rotate_about_x(v, deg):

@@ -6,10 +6,10 @@ import textwrap
 import numpy as np
 import pytest
 
-from ocmg_o3d import metrics, protocol
-from ocmg_o3d.checkpoint import load_weights, sha256_of
+from ocmg_o3d.eval import metrics, protocol
+from ocmg_o3d.net.checkpoint import load_weights, sha256_of
 from ocmg_o3d.initializer import estimate_initial_normals
-from ocmg_o3d.network import CPU_P2P_RES
+from ocmg_o3d.net.network import CPU_P2P_RES
 from ocmg_o3d.refine import refine_normals_array, shipped_weights_path
 
 
@@ -61,7 +61,7 @@ def test_same_seed_same_bytes_and_threads_within_tolerance(tmp_path):
     code = textwrap.dedent("""
         import sys, numpy as np, torch
         torch.set_num_threads(int(sys.argv[1]))
-        from ocmg_o3d import protocol
+        from ocmg_o3d.eval import protocol
         from ocmg_o3d.refine import refine_normals_array
         (s,) = protocol.make_variants("torus_analytic", ("high",), n_points=20000, seed=3)
         n, c = refine_normals_array(s.points, seed=7)

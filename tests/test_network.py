@@ -5,13 +5,14 @@ import numpy as np
 import pytest
 import torch
 
-from ocmg_o3d import losses, protocol
-from ocmg_o3d.checkpoint import load_checkpoint, load_weights, save_weights
+from ocmg_o3d.net import losses
+from ocmg_o3d.eval import protocol
+from ocmg_o3d.net.checkpoint import load_checkpoint, load_weights, save_weights
 from ocmg_o3d.initializer import estimate_initial_normals
-from ocmg_o3d.local_features import AttentionalFeatureFusion, LocalFeatureExtraction
-from ocmg_o3d.network import CPU, CPU_P2P_RES, PAPER, OCMGNet, config_from_dict, count_parameters
-from ocmg_o3d.patches import build_batch, pca_frames, prepare_cloud
-from ocmg_o3d.qstn import QSTN, quaternion_to_matrix
+from ocmg_o3d.net.local_features import AttentionalFeatureFusion, LocalFeatureExtraction
+from ocmg_o3d.net.network import CPU, CPU_P2P_RES, PAPER, OCMGNet, config_from_dict, count_parameters
+from ocmg_o3d.net.patches import build_batch, pca_frames, prepare_cloud
+from ocmg_o3d.net.qstn import QSTN, quaternion_to_matrix
 from ocmg_o3d.refine import NoModelError, refine_normals, refine_normals_array
 
 TINY = CPU.__class__(**{**CPU.__dict__, "name": "tiny", "n_patch": 48, "n_sample": 64,
@@ -63,7 +64,7 @@ def test_bias_free_head_is_odd():
 
 
 def test_hierarchy_sizes_and_globals():
-    from ocmg_o3d.hierarchy import HierarchicalFusion
+    from ocmg_o3d.net.hierarchy import HierarchicalFusion
 
     h = HierarchicalFusion(32, 16, PAPER.hier_ratios, (8, 8, 4, 4))
     assert h.sizes(700) == [467, 311, 207, 207]
@@ -77,7 +78,7 @@ def test_hierarchy_sizes_and_globals():
 
 
 def test_sign_heads_see_negated_features():
-    from ocmg_o3d.heads import SignRefinement
+    from ocmg_o3d.net.heads import SignRefinement
 
     torch.manual_seed(0)
     sr = SignRefinement(8, 4, 4, (16, 8)).eval()
@@ -265,7 +266,7 @@ def test_weights_round_trip_and_strict_loading(tmp_path):
 
 
 def test_resume_after_kill_matches_uninterrupted(tmp_path):
-    from ocmg_o3d import training
+    from ocmg_o3d.net import training
 
     clouds = [_cloud(n=1500, variant=v)[1] for v in ("clean", "med")]
     st = training.TrainSettings(config="cpu", steps=6, batch_size=8, clouds_per_batch=2, checkpoint_minutes=0.0,
@@ -326,7 +327,8 @@ def test_training_from_pcpnet_folder_and_cli(tmp_path):
     import subprocess
     import sys
 
-    from ocmg_o3d import pcpnet, training
+    from ocmg_o3d.eval import pcpnet
+    from ocmg_o3d.net import training
 
     s = next(protocol.make_variants("sphere_analytic", ("clean",), n_points=1200))
     pcpnet.write_cloud(tmp_path / "pc", "ball100k", s.points, s.normals)
@@ -351,7 +353,7 @@ def test_training_from_pcpnet_folder_and_cli(tmp_path):
 
 def test_inference_copy_matches_the_network():
     """BatchNorm folding + 1x1 convs as matmuls change the outputs only by float rounding; the model is untouched."""
-    from ocmg_o3d._nn import PointwiseMatmul
+    from ocmg_o3d.net._nn import PointwiseMatmul
     from ocmg_o3d.refine import _inference_net
 
     torch.manual_seed(0)
@@ -386,9 +388,9 @@ def test_inference_copy_matches_the_network():
 
 def test_factored_edge_layers_match_and_refuse_training_mode():
     """Per-point factoring of the edge MLPs' first layer (with BatchNorm not folded) keeps the outputs."""
-    from ocmg_o3d._nn import factor_edge_layers, knn
-    from ocmg_o3d.hierarchy import HierarchyLayer
-    from ocmg_o3d.local_features import EdgeBlock
+    from ocmg_o3d.net._nn import factor_edge_layers, knn
+    from ocmg_o3d.net.hierarchy import HierarchyLayer
+    from ocmg_o3d.net.local_features import EdgeBlock
 
     torch.manual_seed(1)
     edge, odd, even = EdgeBlock(5, 12), HierarchyLayer(16, 8, 6, odd=True), HierarchyLayer(16, 8, 6, odd=False)

@@ -1,7 +1,7 @@
 import numpy as np
 import pytest
 
-from ocmg_o3d import pcpnet
+from ocmg_o3d.eval import pcpnet
 
 
 def test_round_trip(tmp_path):

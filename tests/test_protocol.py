@@ -1,7 +1,7 @@
 import numpy as np
 import pytest
 
-from ocmg_o3d import protocol, shapes
+from ocmg_o3d.eval import protocol, shapes
 
 
 def grid_plane_mesh(n=60):

@@ -5,10 +5,10 @@ import numpy as np
 import pytest
 import torch
 
-from ocmg_o3d import losses
+from ocmg_o3d.net import losses
 from ocmg_o3d.initializer import estimate_initial_normals
-from ocmg_o3d.network import CPU_P2P, CPU_P2P_RES, OCMGNet
-from ocmg_o3d.patches import build_batch, prepare_cloud
+from ocmg_o3d.net.network import CPU_P2P, CPU_P2P_RES, OCMGNet
+from ocmg_o3d.net.patches import build_batch, prepare_cloud
 from ocmg_o3d.refine import MODES, refine_normals_array, select_queries
 
 TINY_P2P = replace(CPU_P2P_RES, name="tiny-p2p", n_patch=48, n_sample=64, qstn_widths=(16, 32, 64), qstn_fc=(32, 16))
@@ -157,3 +157,41 @@ def test_tile_signs_are_made_consistent():
     assert np.all(np.abs(dots) > 0.999) and len(set(np.sign(dots))) == 1, "signs differ across tiles"
     assert np.array_equal(extra, np.ones(len(pts)))
 
+
+
+def test_refine_normals_validates_its_input_once(monkeypatch):
+    """One pass of the validators per call at the public boundary; the layers below trust it (issue 14)."""
+    import importlib
+    import sys
+
+    import open3d as o3d
+
+    import ocmg_o3d
+    from ocmg_o3d import _validation
+
+    for mod in ("ocmg_o3d._o3d", "ocmg_o3d.initializer", "ocmg_o3d.refine", "ocmg_o3d.tiling",
+                "ocmg_o3d.net.patches"):
+        importlib.import_module(mod)
+    calls = {"as_points": 0, "as_normals": 0, "check_spans_plane": 0}
+    originals = {name: getattr(_validation, name) for name in calls}
+
+    def counting(name):
+        def f(*args, **kwargs):
+            calls[name] += 1
+            return originals[name](*args, **kwargs)
+        return f
+
+    for modname, mod in list(sys.modules.items()):
+        if modname == "ocmg_o3d" or modname.startswith("ocmg_o3d."):
+            for name, orig in originals.items():
+                if getattr(mod, name, None) is orig:
+                    monkeypatch.setattr(mod, name, counting(name))
+    pts = _sphere(3000)
+    pcd = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(pts))
+    ocmg_o3d.refine_normals(pcd)
+    assert calls == {"as_points": 1, "as_normals": 0, "check_spans_plane": 1}, calls
+    for name in calls:
+        calls[name] = 0
+    ocmg_o3d.refine_normals(pcd, init=pts)
+    # as_normals validates init through as_points: once for the points, once for init
+    assert calls == {"as_points": 2, "as_normals": 1, "check_spans_plane": 1}, calls

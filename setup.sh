@@ -1,11 +1,18 @@
 #!/usr/bin/env bash
 # Set up ocmg_o3d on a fresh Debian/Ubuntu machine: system libraries Open3D
-# needs, the CPU build of torch (pinned), then the package with its test extra.
+# needs, the CPU build of torch (pinned), then the package with its test and las extras,
+# into the active interpreter (an activated venv, or the system's python3; PYTHON=... overrides).
 # Idempotent: installs only what is missing.
 set -euo pipefail
-cd "$(dirname "$0")/.."
+cd "$(dirname "$0")"
 
 PY="${PYTHON:-python3}"
+# PEP 668: a distribution's own python3 (Debian 12+, Ubuntu 23.04+) refuses pip outside a venv
+if "$PY" -c "import sys, sysconfig, os; sys.exit(0 if sys.prefix == sys.base_prefix and os.path.isfile(os.path.join(sysconfig.get_path('stdlib'), 'EXTERNALLY-MANAGED')) else 1)"; then
+  echo "setup: $("$PY" -c 'import sys; print(sys.executable)') is managed by the system (PEP 668) and refuses pip;" >&2
+  echo "setup: create and activate a venv first:  python3 -m venv .venv && . .venv/bin/activate" >&2
+  exit 2
+fi
 SUDO=""
 if [ "$(id -u)" -ne 0 ]; then SUDO="sudo"; fi
 

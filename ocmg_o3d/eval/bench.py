@@ -70,7 +70,7 @@ def _meshlab(points: np.ndarray, k: int) -> np.ndarray:
 
 
 def _ocmg(points, seed, *, mode, source, model):
-    from .refine import refine_normals_array
+    from ..refine import refine_normals_array
 
     init = None if source is None else source.fn(points, seed)
     return refine_normals_array(points, init=init, model=model, mode=mode, seed=seed)[0]
@@ -113,7 +113,7 @@ def get_estimator(name: str, *, model=None) -> Estimator:
         k = int(m.group(1))
         return Estimator(name, lambda p, s: _meshlab(p, k), f"MeshLab PCA k={k} + its own orientation")
     if name in ("init", "init-norepair"):
-        from .initializer import estimate_initial_normals
+        from ..initializer import estimate_initial_normals
 
         repair = name == "init"
         return Estimator(name, lambda p, s: estimate_initial_normals(p, sign_repair=repair, seed=s),
@@ -137,7 +137,7 @@ def _run_shape(shape, estimators: Sequence[str], variants: Sequence[str], n_poin
             if src in done:
                 # ocmg refining an estimator already run on this cloud: reuse its (deterministic) output
                 # and charge its time, so the row is timed end to end without computing it twice
-                from .refine import refine_normals_array
+                from ..refine import refine_normals_array
 
                 t0 = time.perf_counter()
                 normals = refine_normals_array(sample.points, init=done[src][0], model=model,
@@ -167,7 +167,7 @@ def run_benchmark(shapes: Sequence, estimators: Sequence[str], *, variants: Sequ
     Returns
     -------
     rows : list of dict
-        One per (estimator, shape, variant): the :class:`~ocmg_o3d.metrics.ShapeScore`
+        One per (estimator, shape, variant): the :class:`~ocmg_o3d.eval.metrics.ShapeScore`
         fields plus ``seconds`` and ``n_points``.
     angles : dict
         ``(estimator, shape, variant) -> {"rmse_u", "rmse_o", "cnd_u", "cnd_o": float32 angles}``.

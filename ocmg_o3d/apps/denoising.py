@@ -15,7 +15,7 @@ from __future__ import annotations
 import numpy as np
 from scipy.spatial import cKDTree
 
-from ._validation import as_normals, as_points
+from .._validation import as_normals, as_points
 
 __all__ = ["denoise_points", "denoise"]
 
@@ -66,8 +66,8 @@ def denoise(pcd, *, normals=None, iterations: int = 15, k: int = 15, renormal: b
         carries the guiding normals, or the recomputed ones with ``renormal``.
         For an array input, the ``(N, 3)`` moved points.
     """
-    from ._o3d import cloud_normals, cloud_points, with_normals
-    from .initializer import estimate_initial_normals
+    from .._o3d import cloud_normals, cloud_points, with_normals
+    from ..initializer import estimate_initial_normals
 
     pts = cloud_points(pcd, min_points=3)
     if normals is None:

@@ -44,7 +44,7 @@ class HierarchyLayer(nn.Module):
 
     def factor_(self) -> None:
         """Per-point factorisation of ``phi7``'s first layer in even layers (see
-        :func:`ocmg_o3d._nn.factor_edge_layers`).
+        :func:`ocmg_o3d.net._nn.factor_edge_layers`).
 
         There the input ``(p_i, p_i - p_j, f_i - f_j)`` gives
         ``(W_c + W_r) p_i + W_f f_i + b - (W_r p_j + W_f f_j)``. Odd layers are left as they are: their

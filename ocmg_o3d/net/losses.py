@@ -11,7 +11,7 @@ patch frame), ``n_u`` the unoriented prediction, ``R`` the QSTN rotation:
 - ``L5 = exp(-(sigmoid(phi+) - sigmoid(phi-))^2)`` (contrastive).
 
 Total ``0.1 L1 + 0.5 L2 + 1 L3 + 0.1 L4 + 0.1 L5`` (batch means). With the
-patch-to-patch head (:class:`ocmg_o3d.heads.PointNormalHead`) a sixth term
+patch-to-patch head (:class:`ocmg_o3d.net.heads.PointNormalHead`) a sixth term
 ``L6 = mean_i |t_i x n_i|`` over the kept points is added with weight
 :data:`POINT_WEIGHT`.
 """
@@ -82,7 +82,7 @@ def total_loss(out: dict, target: torch.Tensor, kept_points: torch.Tensor,
     Parameters
     ----------
     out : dict
-        Output of :class:`ocmg_o3d.network.OCMGNet`.
+        Output of :class:`ocmg_o3d.net.network.OCMGNet`.
     target : Tensor (B, 3)
         Target normals in the patch frame.
     kept_points : Tensor (B, M, 3)

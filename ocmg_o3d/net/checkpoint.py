@@ -1,6 +1,6 @@
 """Model weights (safetensors + config + sha256) and resumable training checkpoints.
 
-A weights file ``NAME.safetensors`` carries its :class:`~ocmg_o3d.network.OCMGConfig`
+A weights file ``NAME.safetensors`` carries its :class:`~ocmg_o3d.net.network.OCMGConfig`
 as JSON in the safetensors metadata; ``NAME.json`` holds the same config for
 people, and ``NAME.sha256`` the file's hash. Loading verifies the hash,
 rebuilds the model from the stored config and loads the tensors strictly.

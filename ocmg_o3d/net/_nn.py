@@ -164,8 +164,8 @@ def factor_edge_layers(module: nn.Module) -> nn.Module:
     both terms are computed once per point and only added per edge (one
     gather), instead of concatenating and multiplying ``k`` edges per point.
     The same numbers to float rounding. Calls ``factor_()`` of every
-    submodule that has one (:class:`ocmg_o3d.local_features.EdgeBlock`,
-    :class:`ocmg_o3d.hierarchy.HierarchyLayer`). Only for a module in eval
+    submodule that has one (:class:`ocmg_o3d.net.local_features.EdgeBlock`,
+    :class:`ocmg_o3d.net.hierarchy.HierarchyLayer`). Only for a module in eval
     mode; returns it.
     """
     if module.training:

@@ -31,7 +31,7 @@ class TrainSettings:
     Attributes
     ----------
     config : str
-        A name in :data:`ocmg_o3d.network.CONFIGS` (``cpu``, ``cpu-p2p``, ``paper``).
+        A name in :data:`ocmg_o3d.net.network.CONFIGS` (``cpu``, ``cpu-p2p``, ``paper``).
     steps : int
         Total optimiser steps (the cosine schedule spans them).
     batch_size : int
@@ -111,7 +111,7 @@ def load_training_clouds(source: str, *, variants: Sequence[str], n_points: int,
     Parameters
     ----------
     source : str
-        A shape-set spec for :func:`ocmg_o3d.protocol.list_shapes` (``train``,
+        A shape-set spec for :func:`ocmg_o3d.eval.protocol.list_shapes` (``train``,
         ``analytic``, a mesh folder) or ``pcpnet:FOLDER:LIST`` for a PCPNet
         folder and one of its list files.
     variants : sequence of str
@@ -134,8 +134,8 @@ def load_training_clouds(source: str, *, variants: Sequence[str], n_points: int,
         raise ValueError(f"targets must be one of {TARGETS}; got {targets!r}")
     from tqdm import tqdm
 
-    from . import pcpnet, protocol
-    from .initializer import estimate_initial_normals
+    from ..eval import pcpnet, protocol
+    from ..initializer import estimate_initial_normals
     from .patches import prepare_cloud
 
     if source.startswith("pcpnet:"):
@@ -203,7 +203,7 @@ def _validate(net, clouds, settings: TrainSettings, device) -> dict:
     """Unoriented / oriented RMSE of the network and of the initial normals on fixed queries."""
     import torch
 
-    from .metrics import angle_errors, rmse
+    from ..eval.metrics import angle_errors, rmse
     from .patches import build_batch
 
     net.eval()

@@ -109,8 +109,8 @@ def render_gallery(out_dir, *, shapes=("cube_analytic_smooth", "torus_analytic")
     """
     from tqdm import tqdm
 
-    from . import metrics, protocol
-    from .bench import get_estimator
+    from ..eval import metrics, protocol
+    from ..eval.bench import get_estimator
     from .denoising import denoise_points
     from .reconstruction import reconstruct
 

@@ -31,7 +31,7 @@ class EdgeBlock(nn.Module):
         self._factored = None  # set by factor_() for inference
 
     def factor_(self) -> None:
-        """Per-point factorisation of the first body layer and the shortcut (see :func:`ocmg_o3d._nn.factor_edge_layers`)."""
+        """Per-point factorisation of the first body layer and the shortcut (see :func:`ocmg_o3d.net._nn.factor_edge_layers`)."""
         w, b = pointwise_weight(self.body[0])
         ws, bs = pointwise_weight(self.short)
         c = w.shape[1] // 3  # edge feature (centre, neighbour, centre - neighbour), c channels each

@@ -26,9 +26,9 @@ from dataclasses import dataclass, field
 import numpy as np
 from scipy.spatial import cKDTree
 
-from ._validation import as_normals, as_points
+from .._validation import as_normals, as_points
 
-__all__ = ["PreparedCloud", "prepare_cloud", "pca_frames", "build_batch", "REFLECT_PROB"]
+__all__ = ["PreparedCloud", "prepare_cloud", "prepared_cloud", "pca_frames", "build_batch", "REFLECT_PROB"]
 
 #: Fraction of training samples reflected to simulate MST sign errors.
 REFLECT_PROB = 0.03
@@ -68,15 +68,22 @@ def prepare_cloud(points, init, *, target=None, clean_points=None, clean_normals
     """
     pts = as_points(points, min_points=1)
     n = as_normals(init, len(pts), name="init normals")
-    # rotation-invariant centre and scale, so rotating the input rotates the output exactly
-    centred = pts - pts.mean(axis=0)
-    diag = 2.0 * float(np.sqrt((centred * centred).sum(axis=1).max())) or 1.0
     if target is None and clean_points is not None:
         _, j = cKDTree(np.asarray(clean_points, dtype=np.float64)).query(pts)
         target = np.asarray(clean_normals, dtype=np.float64)[j]
     if target is not None:
         target = as_normals(target, len(pts), name="target normals")
-    return PreparedCloud(centred, n, target, cKDTree(centred), diag, name)
+    return prepared_cloud(pts, n, target=target, name=name)
+
+
+def prepared_cloud(points: np.ndarray, init: np.ndarray, *, target: np.ndarray | None = None,
+                   name: str = "") -> PreparedCloud:
+    """:func:`prepare_cloud` without validation: ``points`` finite ``(N, 3) float64``, ``init`` (and
+    ``target``) unit ``(N, 3) float64``, as the public functions hand them on."""
+    # rotation-invariant centre and scale, so rotating the input rotates the output exactly
+    centred = points - points.mean(axis=0)
+    diag = 2.0 * float(np.sqrt((centred * centred).sum(axis=1).max())) or 1.0
+    return PreparedCloud(centred, init, target, cKDTree(centred), diag, name)
 
 
 def pca_frames(patch: np.ndarray, init: np.ndarray) -> np.ndarray:

@@ -116,7 +116,7 @@ def variant_of(name: str) -> str:
 
 
 def samples_from_folder(folder, names: Sequence[str]) -> Iterator[Sample]:
-    """Yield protocol :class:`~ocmg_o3d.protocol.Sample` objects from a PCPNet folder.
+    """Yield protocol :class:`~ocmg_o3d.eval.protocol.Sample` objects from a PCPNet folder.
 
     The clean counterpart of a noisy cloud is its base cloud when present
     (same point order, as the generator guarantees), else the cloud itself.

@@ -124,7 +124,7 @@ class ShapeScore:
 
 
 def score(normals, sample, *, subset: bool = True, return_angles: bool = False):
-    """Score predicted normals on a :class:`ocmg_o3d.protocol.Sample`.
+    """Score predicted normals on a :class:`ocmg_o3d.eval.protocol.Sample`.
 
     Parameters
     ----------

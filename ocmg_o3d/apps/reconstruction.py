@@ -10,7 +10,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from ._validation import as_normals, check_spans_plane
+from .._validation import as_normals, check_spans_plane
 
 __all__ = ["reconstruct", "MIN_POINTS"]
 
@@ -68,7 +68,7 @@ def reconstruct(pcd, *, depth: int = 8, backend: str = "open3d", trim: float = 0
     """
     import open3d as o3d
 
-    from ._o3d import cloud_normals, cloud_points
+    from .._o3d import cloud_normals, cloud_points
 
     if backend not in _BACKENDS:
         raise ValueError(f"backend must be one of {_BACKENDS}; got {backend!r}")

@@ -1,7 +1,7 @@
 """OCMG-Net assembled from its parts, and its frozen configurations.
 
 Inputs of :meth:`OCMGNet.forward` are already in the PCA frame of the patch
-(see :mod:`ocmg_o3d.patches`): the patch ``P`` (query first, points sorted
+(see :mod:`ocmg_o3d.net.patches`): the patch ``P`` (query first, points sorted
 by distance, radius 1), the global subsample ``D`` and the initial normal.
 The network rotates them by its QSTN, predicts the unoriented normal
 ``n_u`` and the two sign logits, and rotates ``n_u`` back:
@@ -35,7 +35,7 @@ class OCMGConfig:
     ``M`` unoriented normals (see :mod:`ocmg_o3d.refine`).
     ``init_residual`` makes both normal heads residual to the initial normals:
     ``n = normalize(W F + g * n_init)`` with a learned gain ``g`` (started at
-    :data:`ocmg_o3d.heads.RESIDUAL_GAIN`), so an untrained network returns the
+    :data:`ocmg_o3d.net.heads.RESIDUAL_GAIN`), so an untrained network returns the
     initial normals and training learns corrections.
     ``sign_augment=False`` is the paper's ablation "without data augmentation
     in the normal feature space": one sign head ``phi`` on ``[F_n sgn_MST,

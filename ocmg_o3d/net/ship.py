@@ -1,6 +1,6 @@
 """Copy a finished training run's weights into the package, with a model card.
 
-    python scripts/ship_model.py runs/cpu-p2p
+    ocmg-o3d ship-model runs/cpu-p2p
 
 Checks the weights load strictly (hash, config, tensors), copies
 ``model.safetensors`` / ``.json`` / ``.sha256`` to
@@ -10,24 +10,35 @@ settings, wall time (from the run's file times) and the validation log.
 """
 from __future__ import annotations
 
-import argparse
 import json
 import shutil
 from datetime import datetime, timezone
 from pathlib import Path
 
 
-def main(argv=None) -> int:
-    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("run", help="training output folder (holds model.safetensors, log.jsonl, COMMAND)")
-    ap.add_argument("--dest", default=str(Path(__file__).resolve().parents[1] / "ocmg_o3d" / "weights"))
-    a = ap.parse_args(argv)
+__all__ = ["ship_run"]
 
-    from ocmg_o3d.checkpoint import load_weights, sha256_of
-    from ocmg_o3d.network import count_parameters
-    from ocmg_o3d.refine import SHIPPED_WEIGHTS
 
-    run, dest = Path(a.run), Path(a.dest)
+def ship_run(run: str | Path, dest: str | Path | None = None) -> Path:
+    """Copy ``RUN/model.safetensors`` (+ ``.json``) into ``dest`` as the shipped weights and write the card.
+
+    Parameters
+    ----------
+    run : str or Path
+        Training output folder (holds ``model.safetensors``, ``log.jsonl``, ``COMMAND``).
+    dest : str or Path, optional
+        Default: the package's ``weights`` folder.
+
+    Returns
+    -------
+    Path of the shipped ``.safetensors``.
+    """
+    from ..refine import SHIPPED_WEIGHTS, shipped_weights_path
+    from .checkpoint import load_weights, sha256_of
+    from .network import count_parameters
+
+    run = Path(run)
+    dest = shipped_weights_path().parent if dest is None else Path(dest)
     src = run / "model.safetensors"
     net = load_weights(src)
     dest.mkdir(parents=True, exist_ok=True)
@@ -49,7 +60,7 @@ def main(argv=None) -> int:
         "# Shipped model: `ocmg_cpu.safetensors`",
         "",
         f"- configuration `{net.config.name}` ({count_parameters(net):,} parameters), rebuilt from the config in "
-        "the `.json` / safetensors metadata and loaded strictly (`ocmg_o3d.checkpoint.load_weights`);",
+        "the `.json` / safetensors metadata and loaded strictly (`ocmg_o3d.net.checkpoint.load_weights`);",
         f"- sha256 `{digest}` (`ocmg_cpu.sha256`), {target.stat().st_size / 1e6:.2f} MB;",
         "- trained on this project's CPU (2 cores, no GPU) on the **train** split of `../shared/data/meshes` "
         "only (all six protocol variants, 100K points each; validation on the held-apart train shapes named "
@@ -60,7 +71,7 @@ def main(argv=None) -> int:
         "",
         "```bash",
         command,
-        "python scripts/ship_model.py " + str(run),
+        "ocmg-o3d ship-model " + str(run),
         "```",
         "",
         "Settings: `" + json.dumps(meta.get("settings", {}), sort_keys=True) + "`",
@@ -78,9 +89,4 @@ def main(argv=None) -> int:
         lines.append(f"| final | {meta['val_rmse_net_u']:.2f} | {meta['val_rmse_net_o']:.2f} | "
                      f"{meta['val_rmse_init_u']:.2f} | {meta['val_rmse_init_o']:.2f} |")
     (dest / "README.md").write_text("\n".join(lines) + "\n")
-    print(f"shipped {target} ({digest[:12]}...), card {dest / 'README.md'}")
-    return 0
-
-
-if __name__ == "__main__":
-    raise SystemExit(main())
+    return target
