@@ -2,10 +2,12 @@
 
 Public surface::
 
-    initial_normals(pcd, *, k=None, k_mst=None, k_orient=None,          # data-driven PCA + MST
-                    sign_repair=True, seed=0)                           #   + thin-wall sign repair
+    initial_normals(pcd, *, viewpoint=None, k=None, k_mst=None,         # data-driven PCA + MST
+                    k_orient=None, sign_repair=True, seed=0)            #   + thin-wall sign repair
     estimate_initial_normals(points, ...)                               # the same on (N, 3) arrays
-    refine_normals(pcd, *, init=None, model=None, mode="fast", seed=0)  # OCMG-Net refinement
+    refine_normals(pcd, *, viewpoint=None, init=None, model=None,       # OCMG-Net refinement
+                   mode="fast", seed=0)
+    Direction(vector), OrientationWarning, read_viewpoint(path)         # where the sensor was
     reconstruct(pcd, *, depth=8, backend="open3d", trim=0.0)            # Poisson surface
     denoise(pcd, *, normals=None, iterations=15, k=15)                  # normal-guided denoising
     read_cloud(path), write_cloud(path, pcd)                            # ply pcd npz xyz xyzn las laz
@@ -20,6 +22,7 @@ from .cloud_io import read_cloud, write_cloud
 from .apps.denoising import denoise
 from .apps.reconstruction import reconstruct
 from .refine import NoModelError, refine_normals, refine_normals_array
+from .viewpoint import Direction, OrientationWarning, read_viewpoint
 
 __version__ = "0.1.0"
 
@@ -30,6 +33,9 @@ __all__ = [
     "refine_normals",
     "refine_normals_array",
     "NoModelError",
+    "Direction",
+    "OrientationWarning",
+    "read_viewpoint",
     "reconstruct",
     "denoise",
     "read_cloud",

@@ -107,3 +107,61 @@ def check_spans_plane(points: np.ndarray, *, name: str = "points") -> None:
     if sv.size < 2 or sv[1] <= 1e-9 * sv[0]:
         raise ValueError(f"{name}: the {points.shape[0]} points are collinear "
                          f"(singular values {sv.tolist()}); normals are undefined")
+
+
+def as_view_rays(viewpoint, points: np.ndarray, *, name: str = "viewpoint") -> np.ndarray | None:
+    """Per-point directions from each point toward the sensor that saw it, ``(N, 3) float64``, or ``None``.
+
+    Parameters
+    ----------
+    viewpoint : None, "up", Direction, array_like (3,) or (N, 3)
+        ``None``: no sensor known. ``"up"``: a sensor far above (``Direction((0, 0, 1))``). A
+        :class:`ocmg_o3d.Direction`: a sensor far away in that direction. A point ``(3,)``: one
+        sensor position for all points. ``(N, 3)``: the position of the sensor that saw each point
+        (merged multi-view scans).
+    points : ndarray (N, 3) float64
+        Validated points.
+
+    Raises
+    ------
+    TypeError, ValueError
+        Naming what was received: an unknown string, a wrong shape, non-finite values, a zero
+        direction, or points that coincide with their sensor (invalid pixels stored as the origin).
+    """
+    from .viewpoint import Direction
+
+    if viewpoint is None:
+        return None
+    n = len(points)
+    if isinstance(viewpoint, str):
+        if viewpoint != "up":
+            raise ValueError(f"{name} must be 'up', a Direction, a point (3,) or one per point (N, 3); "
+                             f"got the string {viewpoint!r}")
+        viewpoint = Direction((0.0, 0.0, 1.0))
+    if isinstance(viewpoint, Direction):
+        d = np.asarray(viewpoint.vector, dtype=np.float64)
+        return np.broadcast_to(d / np.linalg.norm(d), (n, 3)).copy()
+    try:
+        v = np.asarray(viewpoint, dtype=np.float64)
+    except (TypeError, ValueError) as exc:
+        raise TypeError(f"{name} must be 'up', a Direction, a point (3,) or one per point (N, 3); "
+                        f"got {type(viewpoint).__name__}") from exc
+    if v.shape == (3,):
+        if not np.isfinite(v).all():
+            raise ValueError(f"{name} {v.tolist()} is not finite")
+        rays = v[None, :] - points
+    elif v.shape == (n, 3):
+        bad = np.flatnonzero(~np.isfinite(v).all(axis=1))
+        if bad.size:
+            raise ValueError(f"{name} has {bad.size} of {n} rows with NaN or Inf (first at index {int(bad[0])})")
+        rays = v - points
+    else:
+        raise ValueError(f"{name} must be a point (3,) or one per point ({n}, 3); got shape {v.shape}")
+    length = np.linalg.norm(rays, axis=1)
+    scale = float(np.abs(points).max()) or 1.0
+    bad = np.flatnonzero(length <= 1e-12 * scale)
+    if bad.size:
+        raise ValueError(f"{bad.size} of {n} points coincide with their {name} (first at index {int(bad[0])}); "
+                         "a sensor does not see its own position: invalid pixels stored as the sensor "
+                         "position? remove them first")
+    return rays / length[:, None]

@@ -1,4 +1,4 @@
-"""Command line: ``ocmg-o3d {demo,init,refine,reconstruct,denoise,bench,train,ship-model,gallery}``.
+"""Command line: ``ocmg-o3d {demo,init,refine,reconstruct,denoise,bench,bench-scans,train,ship-model,gallery}``.
 
 Exit codes: 0 success, 1 failure while running, 2 bad arguments or input.
 Errors go to stderr as one line.
@@ -7,6 +7,7 @@ Errors go to stderr as one line.
 from __future__ import annotations
 
 import argparse
+import json
 import sys
 import time
 from pathlib import Path
@@ -49,34 +50,98 @@ def _demo(a) -> int:
     return 0
 
 
+def _scan_input(a):
+    """Read ``a.input`` for ``init`` / ``refine``: ``(full cloud, valid-row mask, cloud of the valid rows,
+    viewpoint, PCD layout or None)``. Invalid (NaN) rows follow ``--invalid``; the viewpoint comes from
+    ``--viewpoint``, else ``--sensor-fields``, else the file (PCD VIEWPOINT)."""
+    import open3d as o3d
+
+    from .cloud_io import invalid_rows, pcd_layout, read_cloud
+    from .viewpoint import read_viewpoint
+
+    full = read_cloud(a.input, invalid="error" if a.invalid == "error" else "keep")
+    bad = invalid_rows(full)
+    if a.invalid == "drop" and bad.any():
+        print(f"dropped {int(bad.sum())} of {len(bad)} points: invalid (NaN)")
+        full = full.select_by_mask(o3d.core.Tensor(~bad))
+        bad = np.zeros(len(full.point.positions), dtype=bool)
+    valid = full.select_by_mask(o3d.core.Tensor(~bad)) if bad.any() else full
+    if bad.any():
+        print(f"{int(bad.sum())} of {len(bad)} points are invalid (NaN): kept in place with NaN normals")
+    vp, source = None, "none"
+    if a.viewpoint is not None and a.viewpoint.lower() != "none":
+        if a.viewpoint.lower() == "up":
+            vp, source = "up", "--viewpoint up"
+        else:
+            try:
+                vp = np.array([float(x) for x in a.viewpoint.split(",")], dtype=np.float64)
+            except ValueError:
+                vp = np.zeros(0)
+            if vp.shape != (3,):
+                raise ValueError(f"--viewpoint must be x,y,z, 'up' or 'none'; got {a.viewpoint!r}")
+            source = "--viewpoint"
+    elif a.viewpoint is None and a.sensor_fields:
+        names = a.sensor_fields.split(",")
+        missing = [k for k in names if k not in valid.point]
+        if missing:
+            raise ValueError(f"--sensor-fields: {a.input} has no attribute {', '.join(missing)}; it has "
+                             f"{', '.join(sorted(k for k in valid.point if k != 'positions'))}")
+        cols = [valid.point[k].numpy().astype(np.float64).reshape(len(valid.point.positions), -1) for k in names]
+        vp = np.concatenate(cols, axis=1)
+        if vp.shape[1] != 3:
+            raise ValueError(f"--sensor-fields {a.sensor_fields} give {vp.shape[1]} columns; need 3 "
+                             "(three scalar fields, or one field of three)")
+        source = f"--sensor-fields {a.sensor_fields}"
+    elif a.viewpoint is None:
+        vp = read_viewpoint(a.input)
+        if vp is not None:
+            source = f"the file's VIEWPOINT {vp.tolist()}"
+    print(f"viewpoint: {source}" + ("" if vp is not None else
+                                    " (closed surfaces outward; open ones face the origin if it passes as "
+                                    "their sensor, else their global sign is a guess)"))
+    layout = pcd_layout(a.input) if Path(a.output).suffix.lower() == ".pcd" else None
+    return full, bad, valid, vp, layout
+
+
+def _write_scan(a, full, bad, res, layout, extra: dict | None = None) -> None:
+    """Write ``res`` (normals of the valid rows) back in ``full``'s rows, NaN normals at invalid ones."""
+    import open3d as o3d
+
+    from .cloud_io import write_cloud
+
+    out = full.clone()
+    n = np.full((len(bad), 3), np.nan)
+    n[~bad] = res.point.normals.numpy()
+    out.point.normals = o3d.core.Tensor(n)
+    for key, val in (extra or {}).items():
+        col = np.full((len(bad),) + val.shape[1:], np.nan, dtype=val.dtype)
+        col[~bad] = val
+        out.point[key] = o3d.core.Tensor(col)
+    write_cloud(a.output, out, layout=layout)
+
+
 def _init(a) -> int:
-    from .cloud_io import read_cloud, write_cloud
     from .initializer import initial_normals
 
-    pcd = read_cloud(a.input)
-    res = initial_normals(pcd, k=a.k, seed=a.seed)
-    write_cloud(a.output, res)
-    print(f"wrote {a.output} ({len(res.point.positions)} points)")
+    full, bad, valid, vp, layout = _scan_input(a)
+    res = initial_normals(valid, viewpoint=vp, k=a.k, seed=a.seed)
+    _write_scan(a, full, bad, res, layout)
+    print(f"wrote {a.output} ({len(bad)} points)")
     return 0
 
 
 def _refine(a) -> int:
-    import open3d as o3d
-
-    from .cloud_io import read_cloud, write_cloud
     from .refine import refine_normals
 
-    pcd = read_cloud(a.input)
+    full, bad, valid, vp, layout = _scan_input(a)
     init = "cloud" if a.init == "cloud" else None
     t0 = time.perf_counter()
-    res, conf = refine_normals(pcd, init=init, model=a.model, mode=a.mode, seed=a.seed, precision=a.precision,
-                               return_confidence=True,
-                               progress=True)
+    res, conf = refine_normals(valid, viewpoint=vp, init=init, model=a.model, mode=a.mode, seed=a.seed,
+                               precision=a.precision, return_confidence=True, progress=True)
     dt = time.perf_counter() - t0
-    if a.save_confidence:
-        res.point["ocmg_confidence"] = o3d.core.Tensor(conf.astype(np.float32)[:, None])
-    write_cloud(a.output, res)
-    print(f"wrote {a.output} ({len(res.point.positions)} points, {dt:.1f} s); orientation confidence: "
+    extra = {"ocmg_confidence": conf.astype(np.float32)[:, None]} if a.save_confidence else None
+    _write_scan(a, full, bad, res, layout, extra)
+    print(f"wrote {a.output} ({len(bad)} points, {dt:.1f} s); orientation confidence: "
           f"median {np.median(conf):.2f}, {100 * (conf < 0.5).mean():.1f} % below 0.5")
     return 0
 
@@ -87,13 +152,34 @@ def _normals_for(a, pcd):
     from .initializer import initial_normals
     from .refine import refine_normals
 
+    vp = _viewpoint_option(a)
     if a.normals == "given":
         if cloud_normals(pcd) is None:
             raise ValueError(f"{a.input} has no normals; use --normals ocmg or initial")
         return pcd
     if a.normals == "initial":
-        return initial_normals(pcd, seed=a.seed)
-    return refine_normals(pcd, model=a.model, seed=a.seed, progress=True)
+        return initial_normals(pcd, viewpoint=vp, seed=a.seed)
+    return refine_normals(pcd, viewpoint=vp, model=a.model, seed=a.seed, progress=True)
+
+
+def _viewpoint_option(a):
+    """``--viewpoint`` of reconstruct / denoise (x,y,z or up), else the input file's PCD VIEWPOINT, else None."""
+    from .viewpoint import read_viewpoint
+
+    v = getattr(a, "viewpoint", None)
+    if v is None:
+        return read_viewpoint(a.input)
+    if v.lower() == "none":
+        return None
+    if v.lower() == "up":
+        return "up"
+    try:
+        vp = np.array([float(x) for x in v.split(",")], dtype=np.float64)
+    except ValueError:
+        vp = np.zeros(0)
+    if vp.shape != (3,):
+        raise ValueError(f"--viewpoint must be x,y,z, 'up' or 'none'; got {v!r}")
+    return vp
 
 
 def _reconstruct(a) -> int:
@@ -102,7 +188,7 @@ def _reconstruct(a) -> int:
     from .cloud_io import read_cloud
     from .apps.reconstruction import reconstruct
 
-    pcd = _normals_for(a, read_cloud(a.input))
+    pcd = _normals_for(a, read_cloud(a.input, invalid="drop"))
     mesh = reconstruct(pcd, depth=a.depth, backend=a.backend, trim=a.trim)
     Path(a.output).parent.mkdir(parents=True, exist_ok=True)
     if not o3d.io.write_triangle_mesh(str(a.output), mesh):
@@ -115,7 +201,7 @@ def _denoise(a) -> int:
     from .cloud_io import read_cloud, write_cloud
     from .apps.denoising import denoise
 
-    pcd = _normals_for(a, read_cloud(a.input))
+    pcd = _normals_for(a, read_cloud(a.input, invalid="drop"))
     res = denoise(pcd, iterations=a.iterations, k=a.k, seed=a.seed)
     if a.renormal:
         res = _normals_for(argparse.Namespace(**{**vars(a), "normals": a.renormal}), res)
@@ -149,6 +235,42 @@ def _bench(a) -> int:
         written.append(out / "pgp.png")
     print(md)
     print("\nwrote " + ", ".join(map(str, written)))
+    return 0
+
+
+def _bench_scans(a) -> int:
+    from .eval import protocol, scan_bench
+
+    ests = a.estimators.split(",")
+    rows = []
+    if a.shapes:
+        shapes = protocol.list_shapes(a.shapes, names=a.names.split(",") if a.names else None)
+        if a.limit:
+            shapes = shapes[:a.limit]
+        kinds = tuple(a.kinds.split(","))
+        unknown = set(kinds) - set(scan_bench.KINDS)
+        if unknown:
+            raise ValueError(f"--kinds: unknown {sorted(unknown)}; use {','.join(scan_bench.KINDS)}")
+        out = Path(a.out)
+        out.mkdir(parents=True, exist_ok=True)
+        partial = out / "scan_results.partial.jsonl"
+        with open(partial, "w") as fh:
+            def on_row(r):
+                fh.write(json.dumps(r) + "\n")
+                fh.flush()
+
+            rows += scan_bench.run_scan_benchmark(shapes, ests, kinds=kinds, merged=a.merged, seed=a.seed,
+                                                  model=a.model, max_points=a.max_points or None, on_row=on_row)
+    if a.real:
+        files = sorted(Path(a.real).glob("*.pcd"))
+        if not files:
+            raise ValueError(f"--real {a.real}: no .pcd files there")
+        rows += scan_bench.run_real_scans(files, ests, n_points=a.points, seed=a.seed, model=a.model)
+    if not rows:
+        raise ValueError("nothing to run: give --shapes and/or --real")
+    js, md = scan_bench.write_results(rows, Path(a.out))
+    print(md.read_text())
+    print(f"wrote {js}, {md}")
     return 0
 
 
@@ -211,6 +333,18 @@ def _gallery(a) -> int:
 def _parser() -> argparse.ArgumentParser:
     from .eval.protocol import VARIANTS
 
+
+    def scan_options(sp):
+        sp.add_argument("--viewpoint", default=None,
+                        help="sensor position x,y,z, 'up' (airborne: a sensor far above) or 'none'; default: the "
+                             "file's (PCD VIEWPOINT, unless it is the default 0 0 0 1 0 0 0)")
+        sp.add_argument("--sensor-fields", default="",
+                        help="per-point sensor positions stored in the file: three scalar fields (sx,sy,sz) or one "
+                             "field of three columns (merged multi-view scans; PLY / NPZ / PCD attributes)")
+        sp.add_argument("--invalid", default="keep", choices=["keep", "drop", "error"],
+                        help="NaN points (missing pixels of organized frames): keep them in place with NaN normals "
+                             "(a .pcd keeps its WIDTH x HEIGHT), drop them, or stop")
+
     p = argparse.ArgumentParser(prog="ocmg-o3d", description="Oriented normals for Open3D point clouds.")
     sub = p.add_subparsers(dest="cmd", required=True)
     d = sub.add_parser("demo", help="initialiser and refined normals on a built-in noisy shape, scored "
@@ -227,6 +361,7 @@ def _parser() -> argparse.ArgumentParser:
     i.add_argument("output")
     i.add_argument("--k", type=int, default=None, help="PCA neighbours (default: from the data)")
     i.add_argument("--seed", type=int, default=0)
+    scan_options(i)
     i.set_defaults(func=_init)
     r = sub.add_parser("refine", help="write a cloud with OCMG-Net refined oriented normals")
     r.add_argument("input")
@@ -240,6 +375,7 @@ def _parser() -> argparse.ArgumentParser:
     r.add_argument("--seed", type=int, default=0)
     r.add_argument("--save-confidence", action="store_true",
                    help="also store the per-point orientation confidence as attribute ocmg_confidence")
+    scan_options(r)
     r.set_defaults(func=_refine)
     rc = sub.add_parser("reconstruct", help="Poisson surface of a cloud (normals from ocmg by default)")
     rc.add_argument("input")
@@ -250,6 +386,7 @@ def _parser() -> argparse.ArgumentParser:
     rc.add_argument("--depth", type=int, default=8)
     rc.add_argument("--trim", type=float, default=0.0, help="drop this fraction of lowest-density vertices")
     rc.add_argument("--seed", type=int, default=0)
+    rc.add_argument("--viewpoint", default=None, help="sensor x,y,z, 'up' or 'none' (default: the file's)")
     rc.set_defaults(func=_reconstruct)
     dn = sub.add_parser("denoise", help="normal-guided denoising (Lu et al. 2020)")
     dn.add_argument("input")
@@ -261,6 +398,7 @@ def _parser() -> argparse.ArgumentParser:
     dn.add_argument("--renormal", default=None, choices=["ocmg", "initial"],
                     help="estimate normals again on the denoised points")
     dn.add_argument("--seed", type=int, default=0)
+    dn.add_argument("--viewpoint", default=None, help="sensor x,y,z, 'up' or 'none' (default: the file's)")
     dn.set_defaults(func=_denoise)
     b = sub.add_parser("bench", help="benchmark estimators on the protocol")
     b.add_argument("--shapes", default="test", help="train | test | analytic | FOLDER[:split]")
@@ -278,6 +416,22 @@ def _parser() -> argparse.ArgumentParser:
                    help="comma-separated results.json files of earlier runs: merge and re-render their tables "
                         "(no PGP plot) instead of running")
     b.set_defaults(func=_bench)
+    bs = sub.add_parser("bench-scans", help="scan benchmark: virtual depth-camera scans of meshes (exact truth) "
+                                            "and real scans (facing the sensor)")
+    bs.add_argument("--shapes", default="test", help="train | test | FOLDER[:split] of meshes ('' for none)")
+    bs.add_argument("--names", default="", help="comma-separated subset of shape names")
+    bs.add_argument("--limit", type=int, default=0, help="only the first N shapes")
+    bs.add_argument("--kinds", default="view,frame,merged", help="view (camera away from the origin), frame "
+                                                                "(stored in the camera's frame), merged")
+    bs.add_argument("--merged", type=int, default=3, help="views in a merged scan")
+    bs.add_argument("--estimators", default="o3d-mst,o3d-cam,init,init-vp,ocmg,ocmg-vp")
+    bs.add_argument("--real", default="", help="folder of real scans (.pcd with a VIEWPOINT)")
+    bs.add_argument("--points", type=int, default=100_000, help="points drawn from each real scan")
+    bs.add_argument("--max-points", type=int, default=0, help="subsample virtual scans to at most this many")
+    bs.add_argument("--seed", type=int, default=0)
+    bs.add_argument("--model", default=None)
+    bs.add_argument("--out", default="out/scans")
+    bs.set_defaults(func=_bench_scans)
     t = sub.add_parser("train", help="train OCMG-Net (resumable)")
     t.add_argument("--data", default="train", help="train | analytic | FOLDER[:split] | pcpnet:FOLDER:LIST")
     t.add_argument("--config", default="cpu-p2p-res",

@@ -19,6 +19,14 @@ not touch. Formats, chosen by extension:
 
 Open3D itself answers a missing file or an unknown extension with an
 empty cloud and a warning; here both raise.
+
+Scans: organized depth frames mark missing pixels with NaN points.
+:func:`read_cloud` keeps them by default (``invalid="keep"``, same rows in
+the same order), drops them (``"drop"``) or raises (``"error"``);
+:func:`pcd_layout` gives a PCD's ``WIDTH``, ``HEIGHT`` and ``VIEWPOINT``,
+which :func:`write_cloud` writes back (``layout=``), so an organized frame
+comes out with the same width x height (PCL's convention for organized
+clouds), NaN normals at its invalid pixels.
 """
 
 from __future__ import annotations
@@ -28,7 +36,10 @@ from pathlib import Path
 
 import numpy as np
 
-__all__ = ["read_cloud", "write_cloud", "FORMATS"]
+__all__ = ["read_cloud", "write_cloud", "pcd_layout", "invalid_rows", "FORMATS", "INVALID"]
+
+#: What :func:`read_cloud` does with NaN / Inf points (organized depth frames' missing pixels).
+INVALID = ("keep", "drop", "error")
 
 #: Extensions :func:`read_cloud` and :func:`write_cloud` accept.
 FORMATS = (".ply", ".pcd", ".npz", ".xyz", ".xyzn", ".las", ".laz")
@@ -62,12 +73,16 @@ def _laspy():
     return laspy
 
 
-def read_cloud(path):
+def read_cloud(path, *, invalid: str = "keep"):
     """Read a point-cloud file (see the module table) as a tensor cloud.
 
     Parameters
     ----------
     path : str or Path
+    invalid : {"keep", "drop", "error"}, default "keep"
+        Points with NaN or Inf coordinates (the missing pixels of organized
+        depth frames): kept in place, dropped, or a ``ValueError`` naming
+        how many. The normal estimators themselves raise on them.
 
     Returns
     -------
@@ -81,12 +96,54 @@ def read_cloud(path):
     ValueError
         Unknown extension, or no points could be read (empty or broken file).
     """
-    import open3d as o3d
-
+    if invalid not in INVALID:
+        raise ValueError(f"invalid must be one of {INVALID}; got {invalid!r}")
     src = Path(path)
     ext = _suffix(src)
     if not src.is_file():
         raise FileNotFoundError(f"input file not found: {src}")
+    pcd = _read(src, ext)
+    bad = invalid_rows(pcd)
+    if not bad.any() or invalid == "keep":
+        return pcd
+    if invalid == "error":
+        raise ValueError(f"{src}: {int(bad.sum())} of {len(bad)} points are invalid (NaN or Inf, first at index "
+                         f"{int(np.flatnonzero(bad)[0])}), as organized depth frames mark missing pixels; "
+                         "drop them (--invalid drop) or keep them with NaN normals (--invalid keep)")
+    import open3d as o3d
+
+    return pcd.select_by_mask(o3d.core.Tensor(~bad))
+
+
+def invalid_rows(pcd) -> np.ndarray:
+    """``(N,) bool``: rows of a tensor cloud whose position is NaN or Inf."""
+    return ~np.isfinite(pcd.point.positions.numpy()).all(axis=1)
+
+
+def pcd_layout(path) -> dict | None:
+    """``{"width", "height", "viewpoint"}`` of a PCD file (``viewpoint``: the 7 numbers of its line), or None.
+
+    ``None`` for other formats. Pass it to :func:`write_cloud` to write the same layout back.
+    """
+    from .viewpoint import pcd_header
+
+    p = Path(path)
+    if p.suffix.lower() != ".pcd" or not p.is_file():
+        return None
+    h = pcd_header(p)
+    try:
+        width, height = int(h.get("WIDTH", "0")), int(h.get("HEIGHT", "1"))
+        vp = tuple(float(x) for x in h.get("VIEWPOINT", "0 0 0 1 0 0 0").split())
+    except ValueError as exc:
+        raise ValueError(f"{p}: malformed PCD header ({exc})") from exc
+    if len(vp) != 7:
+        raise ValueError(f"{p}: malformed PCD VIEWPOINT line {h.get('VIEWPOINT')!r}")
+    return {"width": width, "height": height, "viewpoint": vp}
+
+
+def _read(src: Path, ext: str):
+    import open3d as o3d
+
     if ext in (".xyz", ".xyzn"):
         cols = 3 if ext == ".xyz" else 6
         try:
@@ -135,11 +192,18 @@ def _as_tensor(pcd):
     raise TypeError(f"pcd must be an Open3D point cloud; got {type(pcd).__name__}")
 
 
-def write_cloud(path, pcd) -> Path:
+def write_cloud(path, pcd, *, layout: dict | None = None) -> Path:
     """Write a legacy or tensor cloud; the format follows the extension (binary PLY for ``.ply``).
 
     Attributes a text format cannot hold (colours in ``.xyz``) are dropped
     with a warning that names them.
+
+    Parameters
+    ----------
+    layout : dict, optional
+        From :func:`pcd_layout`: a ``.pcd`` is then written with that
+        ``WIDTH`` x ``HEIGHT`` (when it matches the point count) and
+        ``VIEWPOINT``, binary, all attributes.
 
     Raises
     ------
@@ -199,6 +263,50 @@ def write_cloud(path, pcd) -> Path:
         las.write(str(dst))
         return dst
     dst.parent.mkdir(parents=True, exist_ok=True)
+    if ext == ".pcd" and layout is not None:
+        _write_pcd(dst, t, layout)
+        return dst
     if not o3d.t.io.write_point_cloud(str(dst), t, write_ascii=False):
         raise OSError(f"could not write {dst}")
     return dst
+
+
+_PCD_TYPES = {"f": "F", "i": "I", "u": "U"}
+_PCD_NAMES = {"positions": ("x", "y", "z"), "normals": ("normal_x", "normal_y", "normal_z")}
+
+
+def _write_pcd(dst: Path, t, layout: dict) -> None:
+    """Binary PCD with every attribute as fields, ``WIDTH`` x ``HEIGHT`` and ``VIEWPOINT`` from ``layout``."""
+    n = len(t.point.positions)
+    cols, names, sizes, types = [], [], [], []
+    for key in ["positions"] + sorted(k for k in t.point if k != "positions"):
+        a = t.point[key].numpy()
+        a = a.reshape(n, -1)
+        if key == "colors" and a.dtype == np.uint8 and a.shape[1] == 3:  # PCL's packed rgb
+            packed = (a[:, 0].astype(np.uint32) << 16) | (a[:, 1].astype(np.uint32) << 8) | a[:, 2]
+            cols.append(packed[:, None]); names.append("rgb"); sizes.append(4); types.append("U")
+            continue
+        if key in ("colors", "normals"):  # Open3D's PCD reader corrupts memory on 8-byte normal fields
+            a = a.astype(np.float32)
+        if a.dtype.kind not in _PCD_TYPES or a.dtype == np.bool_:
+            a = a.astype(np.float32)
+        fields = _PCD_NAMES.get(key) or ((key,) if a.shape[1] == 1 else tuple(f"{key}_{i}" for i in range(a.shape[1])))
+        for i, name in enumerate(fields):
+            cols.append(a[:, i:i + 1]); names.append(name); sizes.append(a.dtype.itemsize)
+            types.append(_PCD_TYPES[a.dtype.kind])
+    width, height = int(layout.get("width", n)), int(layout.get("height", 1))
+    if width * height != n:
+        width, height = n, 1
+    vp = " ".join(f"{float(x):g}" for x in layout.get("viewpoint", (0, 0, 0, 1, 0, 0, 0)))
+    header = ("# .PCD v0.7 - Point Cloud Data file format\nVERSION 0.7\n"
+              f"FIELDS {' '.join(names)}\nSIZE {' '.join(map(str, sizes))}\nTYPE {' '.join(types)}\n"
+              f"COUNT {' '.join('1' for _ in names)}\nWIDTH {width}\nHEIGHT {height}\nVIEWPOINT {vp}\n"
+              f"POINTS {n}\nDATA binary\n")
+    rec = np.empty(n, dtype=[(nm, c.dtype.newbyteorder("<")) for nm, c in zip(names, cols)])
+    for nm, c in zip(names, cols):
+        rec[nm] = c[:, 0]
+    tmp = dst.with_name(dst.name + ".tmp")
+    with open(tmp, "wb") as f:
+        f.write(header.encode("ascii"))
+        f.write(rec.tobytes())
+    tmp.replace(dst)

@@ -40,7 +40,8 @@ from scipy.sparse import coo_matrix
 from scipy.sparse.csgraph import breadth_first_order, connected_components, minimum_spanning_tree
 from scipy.spatial import cKDTree
 
-from ._validation import as_points, check_spans_plane
+from ._validation import as_points, as_view_rays, check_spans_plane
+from .viewpoint import OrientationWarning, origin_is_sensor
 
 __all__ = ["InitInfo", "noise_statistic", "choose_k", "repair_signs", "isolated_points", "estimate_initial_normals",
            "initial_normals"]
@@ -67,6 +68,8 @@ _REPAIR_MAX_NOISE = 0.28
 #: isolated points: a k-NN edge (k = _GRAPH_K) is kept while no longer than this times the smaller of its two
 #: points' k-th neighbour distances; groups of fewer than _GRAPH_K points it leaves apart are isolated
 _ISOLATION_RATIO = 4.0
+#: a component encloses a volume when its vector area is at most this fraction of its area (_encloses)
+_CLOSED_MAX = 0.25
 #: components whose extent is below this fraction of the cloud's diagonal get their PCA in their own frame
 #: (where Open3D's one-pass covariance starts to lose digits; no cloud of the benchmark has one)
 _OWN_FRAME_EXTENT = 1e-4
@@ -98,6 +101,15 @@ class InitInfo:
         Isolated points (flying pixels, strays far from everything) left out
         of the estimate; each took its nearest other point's normal. The
         other fields describe the cloud without them.
+    orientation : str
+        How the global signs were chosen: ``"viewpoint"`` (each normal faces
+        the given sensor), ``"outward"`` (every component encloses a volume
+        and points out of it), ``"origin"`` (open surfaces face the origin,
+        which passed as their sensor; closed ones point outward) or
+        ``"guess"`` (open surfaces, no sensor: consistent, but the global
+        sign is a guess; an :class:`OrientationWarning` says so).
+    open_points : int
+        Points on components that do not enclose a volume.
     """
 
     k: int
@@ -108,6 +120,8 @@ class InitInfo:
     flipped_components: int
     repaired_points: int = 0
     n_isolated: int = 0
+    orientation: str = "outward"
+    open_points: int = 0
 
 
 def noise_statistic(points: np.ndarray, *, seed: int = 0, n_queries: int = 2000,
@@ -316,7 +330,7 @@ def _pca_o3d(points: np.ndarray, k: int) -> np.ndarray:
     return n / length[:, None]
 
 
-def estimate_initial_normals(points, *, k: int | None = None, k_mst: int | None = None,
+def estimate_initial_normals(points, *, viewpoint=None, k: int | None = None, k_mst: int | None = None,
                              k_orient: int | None = None, sign_repair: bool = True, seed: int = 0,
                              return_info: bool = False):
     """Oriented PCA + MST normals for an ``(N, 3)`` array.
@@ -326,6 +340,14 @@ def estimate_initial_normals(points, *, k: int | None = None, k_mst: int | None 
     points : array_like, shape (N, 3)
         Any real dtype; computed in float64. Must be finite, N >= 3, and
         span a plane.
+    viewpoint : None, "up", Direction, array_like (3,) or (N, 3), optional
+        Where the sensor was (:mod:`ocmg_o3d.viewpoint`): a position, one
+        per point, or a far direction (``"up"`` for airborne scans). Every
+        normal then faces its sensor, and no MST runs. Default: closed
+        components point outward; open surfaces face the origin when it
+        passes as their sensor (:func:`ocmg_o3d.viewpoint.origin_is_sensor`),
+        otherwise their global sign is a guess and an
+        :class:`~ocmg_o3d.OrientationWarning` says so.
     k : int, optional
         PCA neighbourhood size. Default: chosen from the data
         (:func:`noise_statistic`, :func:`choose_k`).
@@ -364,8 +386,9 @@ def estimate_initial_normals(points, *, k: int | None = None, k_mst: int | None 
     pts = as_points(points, min_points=3)
     check_spans_plane(pts)
     _check_sizes(k=k, k_mst=k_mst, k_orient=k_orient)
-    return _initial_normals(pts, k=k, k_mst=k_mst, k_orient=k_orient, sign_repair=sign_repair, seed=seed,
-                            return_info=return_info)
+    res = _initial_normals(pts, k=k, k_mst=k_mst, k_orient=k_orient, sign_repair=sign_repair, seed=seed,
+                           rays=as_view_rays(viewpoint, pts))
+    return (res.normals, res.info) if return_info else res.normals
 
 
 def _check_sizes(**sizes) -> None:
@@ -427,20 +450,36 @@ def fill_isolated(points: np.ndarray, keep: np.ndarray, *values: np.ndarray) -> 
     return tuple(out)
 
 
+@dataclass
+class _Oriented:
+    """What :func:`_initial_normals` decided, per point (internal: the refiner needs more than the normals).
+
+    ``rays``: unit directions toward the sensor of the points whose sign a sensor decided (a given
+    viewpoint, or the origin of a cloud stored in its sensor's frame), zero rows elsewhere; ``None``
+    when no point was. ``guess``: points whose global sign is a guess (open surfaces, no sensor).
+    """
+
+    normals: np.ndarray
+    info: InitInfo
+    rays: np.ndarray | None
+    guess: np.ndarray
+
+
 def _initial_normals(pts: np.ndarray, *, k: int | None = None, k_mst: int | None = None,
                      k_orient: int | None = None, sign_repair: bool = True, seed: int = 0,
-                     return_info: bool = False, drop_isolated: bool = True):
-    """:func:`estimate_initial_normals` on validated points (finite ``(N, 3) float64``, N >= 3, spanning a plane).
+                     rays: np.ndarray | None = None, drop_isolated: bool = True) -> _Oriented:
+    """:func:`estimate_initial_normals` on validated input: points finite ``(N, 3) float64``, N >= 3,
+    spanning a plane; ``rays`` ``None`` or unit ``(N, 3)`` directions toward each point's sensor.
 
     With ``drop_isolated``, isolated points (:func:`_isolated`) are left out:
     the others get the normals they would get without them, each isolated
-    point its nearest other point's normal.
+    point its nearest other point's normal (facing its own sensor, if given).
     """
     lo, hi = pts.min(axis=0), pts.max(axis=0)
     centre = (lo + hi) / 2.0
     scale = float(np.linalg.norm(hi - lo))
     q = (pts - centre) / scale
-    uq, inverse = np.unique(q, axis=0, return_inverse=True)
+    uq, first, inverse = np.unique(q, axis=0, return_index=True, return_inverse=True)
     inverse = inverse.reshape(-1)
     n = len(uq)
     if n < 3:
@@ -449,15 +488,20 @@ def _initial_normals(pts: np.ndarray, *, k: int | None = None, k_mst: int | None
     if drop_isolated:
         iso = _isolated(uq, dist, nbrs)[inverse]
         if iso.any():
-            res = _initial_normals(pts[~iso], k=k, k_mst=k_mst, k_orient=k_orient, sign_repair=sign_repair,
-                                   seed=seed, return_info=return_info)
-            normals, info = res if return_info else (res, None)
-            out, = fill_isolated(pts, ~iso, normals)
-            if return_info:
-                return out, replace(info, n_isolated=info.n_isolated + int(iso.sum()))
-            return out
+            sub = _initial_normals(pts[~iso], k=k, k_mst=k_mst, k_orient=k_orient, sign_repair=sign_repair,
+                                   seed=seed, rays=None if rays is None else rays[~iso])
+            normals, guess = fill_isolated(pts, ~iso, sub.normals, sub.guess)
+            out_rays = None
+            if rays is not None:
+                out_rays = rays
+                normals *= np.where(np.einsum("ij,ij->i", normals, rays) < 0, -1.0, 1.0)[:, None]
+            elif sub.rays is not None:
+                out_rays = np.zeros((len(pts), 3))
+                out_rays[~iso] = sub.rays
+            return _Oriented(normals, replace(sub.info, n_isolated=sub.info.n_isolated + int(iso.sum())),
+                             out_rays, guess)
     stat = float("nan")
-    if k is None or sign_repair:
+    if k is None or (sign_repair and rays is None):
         stat = noise_statistic(uq, seed=seed)
     if k is None:
         k = choose_k(stat, n)
@@ -466,7 +510,6 @@ def _initial_normals(pts: np.ndarray, *, k: int | None = None, k_mst: int | None
     k_orient = int(min(k_orient, n) if k_orient is not None else min(_K_ORIENT, max(k, n // 5)))
     k_mst = int(min(k_mst if k_mst is not None else _K_MST, n - 1))
     normals = _pca_o3d(uq, max(k, 3))
-    guide = normals.copy() if k_orient == k else _pca_o3d(uq, max(k_orient, 3))
 
     kg = min(_GRAPH_K, n - 1)
     rows, cols = np.repeat(np.arange(n), kg), nbrs[:, 1:kg + 1].ravel()
@@ -474,23 +517,37 @@ def _initial_normals(pts: np.ndarray, *, k: int | None = None, k_mst: int | None
     n_comp, label = connected_components(graph, directed=False)
     # each component's point indices (ascending), grouped once for the MST and the repair's outward test
     members = np.split(np.argsort(label, kind="stable"), np.cumsum(np.bincount(label, minlength=n_comp))[:-1])
-    for sel in members:
+    small = [sel for sel in members
+             if len(sel) >= 3 and 0 < float(np.linalg.norm(np.ptp(uq[sel], axis=0))) < _OWN_FRAME_EXTENT]
+    for sel in small:
         # Open3D's PCA sums x x^T before subtracting the mean: in the cloud's frame, a component far smaller
         # than the cloud loses its covariance to rounding (a 1e-3 sphere beside a 1e3 one: 34 deg off);
         # such components are estimated again in their own frame
-        ext = float(np.linalg.norm(np.ptp(uq[sel], axis=0)))
-        if len(sel) >= 3 and 0 < ext < _OWN_FRAME_EXTENT:
-            local = (uq[sel] - uq[sel].mean(axis=0)) / ext
-            normals[sel] = _pca_o3d(local, max(min(k, len(sel)), 3))
-            guide[sel] = normals[sel] if k_orient == k else _pca_o3d(local, max(min(k_orient, len(sel)), 3))
+        local = (uq[sel] - uq[sel].mean(axis=0)) / float(np.linalg.norm(np.ptp(uq[sel], axis=0)))
+        normals[sel] = _pca_o3d(local, max(min(k, len(sel)), 3))
+
+    if rays is not None:
+        # a sensor saw every point: each normal faces its own sensor (Open3D's towards-camera rule, per point)
+        out = normals[inverse]
+        out *= np.where(np.einsum("ij,ij->i", out, rays) < 0, -1.0, 1.0)[:, None]
+        info = InitInfo(k, k_mst, stat, n, int(n_comp), 0, 0, orientation="viewpoint")
+        return _Oriented(out, info, rays, np.zeros(len(pts), dtype=bool))
+
+    guide = normals.copy() if k_orient == k else _pca_o3d(uq, max(k_orient, 3))
+    for sel in small:
+        if k_orient != k:
+            local = (uq[sel] - uq[sel].mean(axis=0)) / float(np.linalg.norm(np.ptp(uq[sel], axis=0)))
+            guide[sel] = _pca_o3d(local, max(min(k_orient, len(sel)), 3))
     # the k-th neighbour distance as a per-point area proxy for the volume test
     spacing = dist[:, kg]
     area = spacing * spacing
     flipped = 0
+    closed = np.zeros(n_comp, dtype=bool)
     for c, sel in enumerate(members):
         p, g = uq[sel], guide[sel]
         g = _orient_o3d(p, g, k_mst, seed + c) if len(sel) >= _MIN_O3D_COMPONENT else _orient_small(p, g)
-        if not _outward(p, g, area[sel]):
+        closed[c] = _encloses(g, area[sel])
+        if closed[c] and not _outward(p, g, area[sel]):
             g = -g
             flipped += 1
         guide[sel] = g
@@ -500,25 +557,83 @@ def _initial_normals(pts: np.ndarray, *, k: int | None = None, k_mst: int | None
     if sign_repair and stat <= _REPAIR_MAX_NOISE:
         before = normals.copy()
         normals *= repair_signs(uq, normals, neighbors=nbrs)[:, None]
-        for sel in members:  # a repaired component may have turned inward as a whole
-            if not _outward(uq[sel], normals[sel], area[sel]):
+        for c, sel in enumerate(members):  # a repaired closed component may have turned inward as a whole
+            if closed[c] and not _outward(uq[sel], normals[sel], area[sel]):
                 normals[sel] = -normals[sel]
                 flipped += 1
         repaired = int(np.count_nonzero(np.einsum("ij,ij->i", normals, before) < 0))
+    open_pts = ~closed[label]
+    orientation = "outward"
+    faced = np.zeros(n, dtype=bool)
+    guess = np.zeros(n, dtype=bool)
+    origin = -centre / scale  # the file's origin, in the normalised frame
+    # a cloud stored in its camera's frame: every point faces the origin, closed or not (a closed object
+    # seen from outside is not one-sided, so it never passes)
+    ok, stats = origin_is_sensor(uq, normals, area, label, origin=origin)
+    if ok:
+        faced[:] = True
+    elif open_pts.any():
+        sel = np.flatnonzero(open_pts)
+        ok, stats = origin_is_sensor(uq[sel], normals[sel], area[sel], label[sel], origin=origin, panoramic=True)
+        if ok:
+            faced[sel] = True
+        else:
+            # no sensor: keep each open component consistent (MST) and guess its global sign by the outward test
+            for c, msel in enumerate(members):
+                if not closed[c] and not _outward(uq[msel], normals[msel], area[msel]):
+                    normals[msel] = -normals[msel]
+                    flipped += 1
+            guess[sel] = True
+            orientation = "guess"
+            import warnings
+
+            warnings.warn(
+                f"{int(guess[inverse].sum())} of {len(pts)} points lie on open surfaces (scans, scenes) and no "
+                f"viewpoint was given; the origin does not pass as their sensor (one-sided "
+                f"{stats['one_sided']:.2f}, field of view {stats['half_angle_95']:.0f} deg, "
+                f"{stats['distance']:.1f} diagonals away): their global sign is a guess. Pass viewpoint= (the "
+                "sensor position, one per point, or 'up' for airborne scans)", OrientationWarning, stacklevel=3)
+    if faced.any():
+        # each normal faces the origin (per point: a sensor saw it)
+        toward = origin - uq[faced]
+        normals[faced] *= np.where(np.einsum("ij,ij->i", normals[faced], toward) < 0, -1.0, 1.0)[:, None]
+        orientation = "origin"
     out = normals[inverse]
-    if return_info:
-        return out, InitInfo(k, k_mst, stat, n, int(n_comp), flipped, repaired)
-    return out
+    out_rays = None
+    if faced.any():
+        out_rays = np.zeros((len(pts), 3))
+        rows_f = faced[inverse]
+        toward = -pts[rows_f]
+        out_rays[rows_f] = toward / np.maximum(np.linalg.norm(toward, axis=1), np.finfo(float).tiny)[:, None]
+    info = InitInfo(k, k_mst, stat, n, int(n_comp), flipped, repaired, orientation=orientation,
+                    open_points=int(open_pts[inverse].sum()))
+    return _Oriented(out, info, out_rays, guess[inverse])
 
 
-def initial_normals(pcd, *, k: int | None = None, k_mst: int | None = None, k_orient: int | None = None,
-                    sign_repair: bool = True, seed: int = 0):
+def _encloses(normals: np.ndarray, area: np.ndarray) -> bool:
+    """Whether consistently oriented normals describe a closed surface: their vector area
+    ``|sum n_i a_i|`` is at most :data:`_CLOSED_MAX` of their total area (0 on a closed surface,
+    1 on a plane, 0.5 on a hemisphere, the most of a convex object one view can see)."""
+    total = float(area.sum())
+    return total > 0 and float(np.linalg.norm((normals * area[:, None]).sum(axis=0))) <= _CLOSED_MAX * total
+
+
+def initial_normals(pcd, *, viewpoint=None, k: int | None = None, k_mst: int | None = None,
+                    k_orient: int | None = None, sign_repair: bool = True, seed: int = 0):
     """Oriented initial normals of a point cloud: data-driven PCA + MST.
 
     Parameters
     ----------
     pcd : open3d.geometry.PointCloud, open3d.t.geometry.PointCloud or ndarray (N, 3)
         Input cloud; not modified.
+    viewpoint : None, "up", Direction, array_like (3,) or (N, 3), optional
+        Where the sensor was (:mod:`ocmg_o3d.viewpoint`): a position, one
+        per point, or a far direction (``"up"`` for airborne scans). Every
+        normal then faces its sensor, and no MST runs. Default: closed
+        components point outward; open surfaces face the origin when it
+        passes as their sensor (:func:`ocmg_o3d.viewpoint.origin_is_sensor`),
+        otherwise their global sign is a guess and an
+        :class:`~ocmg_o3d.OrientationWarning` says so.
     k : int, optional
         PCA neighbourhood size; default chosen from the data.
     k_mst : int, optional
@@ -549,5 +664,6 @@ def initial_normals(pcd, *, k: int | None = None, k_mst: int | None = None, k_or
     pts = cloud_points(pcd, min_points=3)
     check_spans_plane(pts)
     _check_sizes(k=k, k_mst=k_mst, k_orient=k_orient)
-    return with_normals(pcd, _initial_normals(pts, k=k, k_mst=k_mst, k_orient=k_orient, sign_repair=sign_repair,
-                                              seed=seed))
+    res = _initial_normals(pts, k=k, k_mst=k_mst, k_orient=k_orient, sign_repair=sign_repair, seed=seed,
+                           rays=as_view_rays(viewpoint, pts))
+    return with_normals(pcd, res.normals)

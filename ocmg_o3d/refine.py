@@ -6,7 +6,7 @@ from pathlib import Path
 
 import numpy as np
 
-from ._validation import as_normals, as_points, check_spans_plane
+from ._validation import as_normals, as_points, as_view_rays, check_spans_plane
 
 __all__ = ["refine_normals", "refine_normals_array", "select_queries", "MODES", "NoModelError"]
 
@@ -111,7 +111,8 @@ def select_queries(points: np.ndarray, k: int, *, seed: int = 0, tree=None) -> n
 FLIP_MARGIN = 1.0
 
 
-def refine_normals_array(points, *, init=None, model=None, mode: str = "fast", batch_size: int = DEFAULT_BATCH,
+def refine_normals_array(points, *, viewpoint=None, init=None, model=None, mode: str = "fast",
+                         batch_size: int = DEFAULT_BATCH,
                          seed: int = 0, flip_margin: float = FLIP_MARGIN, max_tile_points: int | None = 500_000,
                          precision: str = "float32", progress: bool = False):
     """Refine oriented normals of an ``(N, 3)`` array.
@@ -119,6 +120,14 @@ def refine_normals_array(points, *, init=None, model=None, mode: str = "fast", b
     Parameters
     ----------
     points : array_like, shape (N, 3)
+    viewpoint : None, "up", Direction, array_like (3,) or (N, 3), optional
+        Where the sensor was (:mod:`ocmg_o3d.viewpoint`). With one, every
+        output normal faces its sensor: the network refines the direction,
+        and a sign that would turn a normal away from the sensor that saw
+        the point is not taken; the confidence then says how far from
+        grazing the normal is (1 beyond 10 degrees). Without one, see
+        :func:`ocmg_o3d.estimate_initial_normals`; points whose global sign
+        is a guess get a confidence of at most 0.5.
     init : array_like, shape (N, 3), optional
         Initial oriented normals from any method; default: the data-driven
         PCA + MST initialiser. NaN, Inf or zero rows raise ``ValueError``.
@@ -174,7 +183,7 @@ def refine_normals_array(points, *, init=None, model=None, mode: str = "fast", b
         init = as_normals(init, len(pts), name="init")
     return _refine_array(pts, init, model=model, mode=mode, batch_size=int(batch_size), seed=seed,
                          flip_margin=float(flip_margin), max_tile_points=max_tile_points, precision=precision,
-                         progress=progress)
+                         progress=progress, rays=as_view_rays(viewpoint, pts))
 
 
 def _check_options(*, mode, batch_size, flip_margin, max_tile_points, precision) -> None:
@@ -191,27 +200,32 @@ def _check_options(*, mode, batch_size, flip_margin, max_tile_points, precision)
 
 
 def _refine_array(pts: np.ndarray, init: np.ndarray | None, *, model, mode: str, batch_size: int, seed: int,
-                  flip_margin: float, max_tile_points: int | None, precision: str, progress: bool):
+                  flip_margin: float, max_tile_points: int | None, precision: str, progress: bool,
+                  rays: np.ndarray | None = None):
     """:func:`refine_normals_array` on validated input: ``pts`` finite ``(N, 3) float64`` spanning a plane,
-    ``init`` None or unit ``(N, 3) float64``, options checked."""
+    ``init`` None or unit ``(N, 3) float64``, ``rays`` None or unit directions toward each point's sensor,
+    options checked."""
     net = _inference_net(_resolve_model(model))
     if max_tile_points is None or len(pts) <= max_tile_points:
-        return _refine_cloud(pts, init, net, mode, batch_size, seed, flip_margin, progress, precision=precision)
+        return _refine_cloud(pts, init, net, mode, batch_size, seed, flip_margin, progress, precision=precision,
+                             rays=rays)
     from .tiling import patch_margin, process_in_tiles
 
     margin = patch_margin(pts, net.config.n_patch, seed=seed)
 
     def one_tile(p, idx):
         return _refine_cloud(p, None if init is None else init[idx], net, mode, batch_size, seed, flip_margin,
-                             False, precision=precision)
+                             False, precision=precision, rays=None if rays is None else rays[idx])
 
     normals, conf, _ = process_in_tiles(pts, one_tile, max_points=int(max_tile_points), margin=margin,
                                         progress=progress)
+    if rays is not None:  # the border stitching flips whole tiles: a given sensor has the last word
+        normals, conf = _apply_sensor(normals, conf, rays, None)
     return normals, conf
 
 
 def _refine_cloud(pts, init, net, mode, batch_size, seed, flip_margin, progress, *, parts: bool = False,
-                  precision: str = "float32"):
+                  precision: str = "float32", rays: np.ndarray | None = None):
     """:func:`refine_normals_array` on one validated cloud (or tile); ``init`` None or unit normals.
 
     Isolated points (:func:`ocmg_o3d.initializer.isolated_points`) are left
@@ -231,12 +245,17 @@ def _refine_cloud(pts, init, net, mode, batch_size, seed, flip_margin, progress,
     if iso.any():
         keep = ~iso
         res = _refine_cloud(pts[keep], None if init is None else init[keep], net, mode, batch_size, seed,
-                            flip_margin, progress, parts=parts, precision=precision)
+                            flip_margin, progress, parts=parts, precision=precision,
+                            rays=None if rays is None else rays[keep])
         res = fill_isolated(pts, keep, *res)
+        if rays is not None and not parts:
+            res[0][iso] *= np.where(np.einsum("ij,ij->i", res[0][iso], rays[iso]) < 0, -1.0, 1.0)[:, None]
         res[-1][iso] = 0.0
         return res
+    guess = None
     if init is None:
-        init = _initial_normals(pts, seed=seed, drop_isolated=False)
+        oriented = _initial_normals(pts, seed=seed, rays=rays, drop_isolated=False)
+        init, rays, guess = oriented.normals, oriented.rays, oriented.guess
     cloud = prepared_cloud(pts, init)
     cfg = net.config
     n = len(pts)
@@ -335,10 +354,31 @@ def _refine_cloud(pts, init, net, mode, batch_size, seed, flip_margin, progress,
     sign = np.where(vote < -flip_margin, -1.0, 1.0)
     normals = acc / norm[:, None] * sign[:, None]
     conf = np.clip(np.abs(vote), 0.0, 1.0)
+    return _apply_sensor(normals, conf, rays, guess)
+
+
+#: with a sensor, the confidence of a normal within this many degrees of grazing (perpendicular to the
+#: ray toward its sensor) falls linearly to 0 there; farther from grazing it is 1
+GRAZING_DEG = 10.0
+#: the confidence of a point whose global sign is a guess (open surface, no sensor) is at most this
+GUESS_CONFIDENCE = 0.5
+
+
+def _apply_sensor(normals: np.ndarray, conf: np.ndarray, rays: np.ndarray | None, guess: np.ndarray | None):
+    """Sensor rules on refined normals: faced points (non-zero ``rays``) face their sensor, their confidence
+    from how far from grazing they are; points whose global sign is a guess get confidence <= 0.5."""
+    if rays is not None:
+        cos = np.einsum("ij,ij->i", normals, rays)
+        faced = np.linalg.norm(rays, axis=1) > 0
+        normals = normals * np.where(faced & (cos < 0), -1.0, 1.0)[:, None]
+        conf = np.where(faced, np.clip(np.abs(cos) / np.sin(np.radians(GRAZING_DEG)), 0.0, 1.0), conf)
+    if guess is not None and guess.any():
+        conf = np.where(guess, np.minimum(conf, GUESS_CONFIDENCE), conf)
     return normals, conf
 
 
-def refine_normals(pcd, *, init=None, model=None, mode: str = "fast", batch_size: int = DEFAULT_BATCH, seed: int = 0,
+def refine_normals(pcd, *, viewpoint=None, init=None, model=None, mode: str = "fast", batch_size: int = DEFAULT_BATCH,
+                   seed: int = 0,
                    max_tile_points: int | None = 500_000, precision: str = "float32",
                    return_confidence: bool = False, progress: bool = False):
     """Refined oriented normals for an Open3D cloud (OCMG-Net).
@@ -347,6 +387,8 @@ def refine_normals(pcd, *, init=None, model=None, mode: str = "fast", batch_size
     ----------
     pcd : open3d.geometry.PointCloud, open3d.t.geometry.PointCloud or ndarray (N, 3)
         Not modified.
+    viewpoint : None, "up", Direction, array_like (3,) or (N, 3), optional
+        Where the sensor was; see :func:`refine_normals_array`.
     init : ndarray (N, 3) or "cloud", optional
         Initial normals: an array, ``"cloud"`` to use the normals stored on
         ``pcd``, or ``None`` for the built-in PCA + MST initialiser.
@@ -380,6 +422,6 @@ def refine_normals(pcd, *, init=None, model=None, mode: str = "fast", batch_size
         init = as_normals(init, len(pts), name="init")
     normals, conf = _refine_array(pts, init, model=model, mode=mode, batch_size=int(batch_size), seed=seed,
                                   flip_margin=FLIP_MARGIN, max_tile_points=max_tile_points, precision=precision,
-                                  progress=progress)
+                                  progress=progress, rays=as_view_rays(viewpoint, pts))
     out = with_normals(pcd, normals)
     return (out, conf) if return_confidence else out

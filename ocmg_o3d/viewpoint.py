@@ -1,0 +1,155 @@
+"""Where the sensor was: the ``viewpoint`` argument of the initialiser and the refiner.
+
+``viewpoint`` is one of
+
+- a point ``(3,)``: the sensor's position (a depth frame, a static scan);
+- ``(N, 3)``: the position of the sensor that saw each point (merged multi-view scans);
+- :class:`Direction`: a sensor far away in that direction; ``"up"`` is ``Direction((0, 0, 1))``
+  (airborne LiDAR).
+
+With a viewpoint every output normal faces its sensor: ``n . (s - p) > 0`` for a point ``p`` seen
+from ``s``, or ``n . d > 0`` for a direction ``d``, which holds for every surface point a sensor
+saw. Without one, closed surfaces are oriented outward, and open surfaces (scans, scenes) facing
+the origin when the origin passes the checks of :func:`origin_is_sensor`; otherwise their global
+sign is a guess, said by an :class:`OrientationWarning` and by the refiner's confidence.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+__all__ = ["Direction", "OrientationWarning", "origin_is_sensor", "read_viewpoint"]
+
+
+@dataclass(frozen=True)
+class Direction:
+    """A sensor far away in ``vector``'s direction (unnormalised is fine): ``Direction((0, 0, 1))`` is above."""
+
+    vector: tuple
+
+    def __post_init__(self):
+        v = np.asarray(self.vector, dtype=np.float64)
+        if v.shape != (3,) or not np.isfinite(v).all() or np.linalg.norm(v) == 0:
+            raise ValueError(f"Direction needs a finite, non-zero 3-vector; got {self.vector!r}")
+        object.__setattr__(self, "vector", tuple(float(x) for x in v))
+
+
+class OrientationWarning(UserWarning):
+    """The global sign of some normals is a guess (open surfaces, no viewpoint, origin not the sensor)."""
+
+
+#: the origin is taken as the sensor when at least this (area-weighted) fraction of the points lies on
+#: its component's majority side as seen from the origin (a sensor sees each surface from one side;
+#: per component, so a component's global sign does not matter) ...
+ONE_SIDED = 0.75
+#: ... and the points lie within this angle (95th percentile, degrees) of their mean direction seen
+#: from the origin (a camera's field of view) ...
+CAMERA_HALF_ANGLE = 55.0
+#: ... or, for open surfaces only, all around it (mean unit direction shorter than this: a panoramic
+#: scanner), then with at least PANORAMIC_ONE_SIDED one-sided ...
+PANORAMIC = 0.25
+PANORAMIC_ONE_SIDED = 0.9
+#: ... and the origin is no farther from their centroid than this many times their diagonal
+#: (survey coordinates put the origin far away)
+MAX_DISTANCE = 10.0
+
+
+def origin_is_sensor(points: np.ndarray, normals: np.ndarray, area: np.ndarray, label: np.ndarray,
+                     origin: np.ndarray | None = None, *, panoramic: bool = False) -> tuple[bool, dict]:
+    """Whether ``origin`` (default 0) passes as the sensor of a cloud stored in its frame.
+
+    A cloud stored in its sensor's frame (depth frames, scanner exports) is seen from the origin. That
+    is taken as true only when three checks pass: (1) one-sided: within each connected component
+    (``label``), the consistently oriented ``normals`` mostly face the origin or mostly face away
+    (a sensor sees a surface from one side), at least :data:`ONE_SIDED` of the area; (2) a field of
+    view: the points lie in a cone of at most :data:`CAMERA_HALF_ANGLE` around their mean direction,
+    or, with ``panoramic``, all around the origin (and then :data:`PANORAMIC_ONE_SIDED`); (3) near: the
+    origin is within :data:`MAX_DISTANCE` diagonals of the centroid. A closed object seen from outside
+    fails (1) (its far side faces away), an object stored around its own centre fails (2) (a view of it
+    spans about a hemisphere from there; ``panoramic`` is only used on open surfaces), a survey tile
+    fails (3).
+
+    Returns
+    -------
+    ok : bool
+    stats : dict
+        ``one_sided``, ``half_angle_95`` (degrees), ``mean_direction`` (length), ``distance`` (in
+        diagonals): the numbers the checks used.
+    """
+    o = np.zeros(3) if origin is None else np.asarray(origin, dtype=np.float64)
+    rel = points - o
+    dist = np.linalg.norm(rel, axis=1)
+    diag = float(np.linalg.norm(np.ptp(points, axis=0))) or 1.0
+    w = area / area.sum()
+    facing = (np.einsum("ij,ij->i", normals, -rel) > 0).astype(np.float64)
+    n_lab = int(label.max()) + 1
+    wsum = np.bincount(label, weights=w, minlength=n_lab)
+    fsum = np.bincount(label, weights=w * facing, minlength=n_lab)
+    one_sided = float(np.maximum(fsum, wsum - fsum).sum())
+    u = rel / np.maximum(dist, np.finfo(float).tiny)[:, None]
+    m = (u * w[:, None]).sum(axis=0)
+    m_len = float(np.linalg.norm(m))
+    half = float(np.percentile(np.degrees(np.arccos(np.clip(u @ (m / (m_len or 1.0)), -1, 1))), 95))
+    distance = float(np.linalg.norm((points * w[:, None]).sum(axis=0) - o)) / diag
+    camera = one_sided >= ONE_SIDED and half <= CAMERA_HALF_ANGLE
+    around = panoramic and one_sided >= PANORAMIC_ONE_SIDED and m_len < PANORAMIC
+    ok = (camera or around) and distance <= MAX_DISTANCE
+    return ok, {"one_sided": one_sided, "half_angle_95": half, "mean_direction": m_len, "distance": distance}
+
+
+#: the VIEWPOINT line PCL and Open3D write when they know no sensor (position 0, identity rotation)
+DEFAULT_PCD_VIEWPOINT = (0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0)
+
+
+def read_viewpoint(path, *, default_is_sensor: bool = False) -> np.ndarray | None:
+    """The sensor position a file records, ``(3,) float64``, or ``None``.
+
+    Reads the ``VIEWPOINT tx ty tz qw qx qy qz`` line of a PCD header (Open3D's reader drops it); the
+    position is ``(tx, ty, tz)`` (the rotation does not move the sensor). The default line
+    ``0 0 0 1 0 0 0`` is what PCL and Open3D write when they know no sensor (Open3D writes it into
+    every PCD), so it is not taken as one unless ``default_is_sensor``: such a cloud is oriented by the
+    rules for clouds without a viewpoint (which take the origin as the sensor when it passes as one).
+    Other formats: ``None``.
+
+    Raises
+    ------
+    ValueError
+        A malformed VIEWPOINT line.
+    """
+    from pathlib import Path
+
+    p = Path(path)
+    if p.suffix.lower() != ".pcd" or not p.is_file():
+        return None
+    vp = pcd_header(p).get("VIEWPOINT")
+    if vp is None:
+        return None
+    try:
+        vals = np.asarray([float(x) for x in vp.split()], dtype=np.float64)
+    except ValueError:
+        vals = np.zeros(0)
+    if vals.shape != (7,) or not np.isfinite(vals).all():
+        raise ValueError(f"{p}: malformed PCD VIEWPOINT line {vp!r} (need tx ty tz qw qx qy qz)")
+    if not default_is_sensor and np.allclose(vals, DEFAULT_PCD_VIEWPOINT):
+        return None
+    return vals[:3]
+
+
+def pcd_header(path) -> dict:
+    """The text header of a PCD file as ``{KEY: rest of the line}`` (up to and including ``DATA``)."""
+    out = {}
+    with open(path, "rb") as f:
+        for _ in range(64):
+            line = f.readline()
+            if not line:
+                break
+            text = line.decode("ascii", errors="replace").strip()
+            if not text or text.startswith("#"):
+                continue
+            key, _, rest = text.partition(" ")
+            out[key.upper()] = rest.strip()
+            if key.upper() == "DATA":
+                break
+    return out

@@ -1,0 +1,237 @@
+"""Scans (issue 15): sensor-aware orientation, open surfaces without a viewpoint, scan files.
+
+Core tests use virtual depth-camera scans of Open3D's own primitive meshes (exact face normals as
+truth); the real Kinect frames of ../shared/data/scans are used where present.
+"""
+import subprocess
+import sys
+import warnings
+
+import numpy as np
+import pytest
+
+import ocmg_o3d as oc
+from ocmg_o3d.eval import scans
+
+
+def _mesh(kind="torus"):
+    import open3d as o3d
+
+    m = (o3d.geometry.TriangleMesh.create_torus(torus_radius=1.0, tube_radius=0.35, radial_resolution=60,
+                                                tubular_resolution=30) if kind == "torus"
+         else o3d.geometry.TriangleMesh.create_sphere(radius=1.0, resolution=40))
+    return np.asarray(m.vertices), np.asarray(m.triangles)
+
+
+@pytest.fixture(scope="module")
+def views():
+    v, f = _mesh()
+    pos = scans.view_positions(4, np.random.default_rng(3))
+    single = scans.virtual_scan(v, f, pos[0], seed=1)
+    return {"single": single, "frame": scans.to_sensor_frame(single),
+            "merged": scans.merged_scan(v, f, pos[1:], seed=2)}
+
+
+def _init(points, **kw):
+    with warnings.catch_warnings(record=True) as w:
+        warnings.simplefilter("always")
+        n, info = oc.estimate_initial_normals(points, return_info=True, **kw)
+    return n, info, [x for x in w if issubclass(x.category, oc.OrientationWarning)]
+
+
+def test_virtual_scan_truth_faces_the_camera(views):
+    s = views["single"]
+    assert len(s.points) > 30_000, len(s.points)
+    assert scans.facing(s.normals, s.points, s.sensors) == 100.0
+    # Kinect noise at ~1 m: axial sigma 1.3 mm; the hits lie within a few sigma of the surface
+    clean = scans.virtual_scan(*_mesh(), s.sensors[0], seed=1, noise=False)
+    assert len(clean.points) == len(s.points)
+    assert 0.5e-3 < np.median(np.linalg.norm(s.points - clean.points, axis=1)) < 5e-3
+
+
+def test_viewpoint_makes_every_normal_face_its_sensor(views):
+    s = views["single"]
+    n, info, _ = _init(s.points, viewpoint=s.sensors[0])
+    assert info.orientation == "viewpoint"
+    assert scans.facing(n, s.points, s.sensors) == 100.0
+    e = np.degrees(np.arccos(np.clip(np.einsum("ij,ij->i", n, s.normals), -1, 1)))
+    assert np.sqrt((e ** 2).mean()) < 15, f"oriented RMSE {np.sqrt((e ** 2).mean()):.1f} deg"
+
+
+def test_per_point_sensors_of_a_merged_scan(views):
+    m = views["merged"]
+    n, info, _ = _init(m.points, viewpoint=m.sensors)
+    assert scans.facing(n, m.points, m.sensors) >= 99.0, scans.facing(n, m.points, m.sensors)
+
+
+def test_frame_in_its_sensor_frame_faces_the_origin_without_a_viewpoint(views):
+    s = views["frame"]
+    n, info, warned = _init(s.points)
+    assert info.orientation == "origin" and not warned, (info, [str(w.message) for w in warned])
+    assert scans.facing(n, s.points, s.sensors) >= 97.0, scans.facing(n, s.points, s.sensors)
+
+
+def test_open_view_far_from_its_sensor_warns_that_the_sign_is_a_guess(views):
+    s = views["single"]  # the object around the origin, the camera 1 m away
+    n, info, warned = _init(s.points)
+    assert info.orientation == "guess" and len(warned) == 1, info
+    assert "global sign is a guess" in str(warned[0].message)
+    assert info.open_points == len(s.points)
+
+
+def test_closed_shape_still_outward_without_warning():
+    rng = np.random.default_rng(0)
+    v = rng.normal(size=(5000, 3))
+    v /= np.linalg.norm(v, axis=1, keepdims=True)
+    n, info, warned = _init(v + [3.0, -2.0, 1.0])
+    assert info.orientation == "outward" and not warned
+    assert (np.einsum("ij,ij->i", n, v) > 0).mean() > 0.99
+
+
+def test_up_direction_for_airborne_terrain():
+    rng = np.random.default_rng(1)
+    xy = rng.uniform(0, 100, size=(20000, 2))
+    z = 5 * np.sin(xy[:, 0] / 15) * np.cos(xy[:, 1] / 20) + rng.normal(0, 0.05, len(xy))
+    p = np.c_[xy, z] + [4.5e5, 5.2e6, 300.0]
+    for vp in ("up", oc.Direction((0, 0, 2.0))):
+        n, info, _ = _init(p, viewpoint=vp)
+        assert info.orientation == "viewpoint" and (n[:, 2] > 0).all(), (n[:, 2] <= 0).sum()
+
+
+def test_refine_with_viewpoint_faces_and_keeps_order(views):
+    s = views["single"]
+    idx = np.sort(np.random.default_rng(0).choice(len(s.points), 8000, replace=False))
+    p, sensor = s.points[idx], s.sensors[0]
+    n, conf = oc.refine_normals_array(p, viewpoint=sensor)
+    assert n.shape == p.shape and np.isfinite(n).all()
+    assert scans.facing(n, p, s.sensors[idx]) >= 99.5
+    cos = np.abs(np.einsum("ij,ij->i", n, (sensor - p) / np.linalg.norm(sensor - p, axis=1, keepdims=True)))
+    # confidence with a sensor: 1 beyond 10 degrees from grazing, falling to 0 at grazing
+    assert np.allclose(conf, np.clip(cos / np.sin(np.radians(10)), 0, 1))
+    with pytest.warns(oc.OrientationWarning):
+        _, conf_guess = oc.refine_normals_array(p)
+    assert conf_guess.max() <= 0.5, conf_guess.max()
+
+
+@pytest.mark.parametrize("viewpoint,exc,fragment", [
+    ("down", ValueError, "got the string 'down'"),
+    (np.zeros(2), ValueError, "got shape (2,)"),
+    ([np.nan, 0, 0], ValueError, "is not finite"),
+    (object(), TypeError, "got object"),
+])
+def test_bad_viewpoints_are_named(viewpoint, exc, fragment):
+    p = np.random.default_rng(0).normal(size=(100, 3))
+    with pytest.raises(exc) as e:
+        oc.initial_normals(p, viewpoint=viewpoint)
+    assert fragment in str(e.value), str(e.value)
+
+
+def test_point_at_its_sensor_is_rejected():
+    p = np.random.default_rng(0).normal(size=(100, 3))
+    p[7] = [1.0, 2.0, 3.0]
+    with pytest.raises(ValueError, match="1 of 100 points coincide with their viewpoint"):
+        oc.refine_normals(p, viewpoint=[1.0, 2.0, 3.0])
+    with pytest.raises(ValueError, match=r"viewpoint has 1 of 100 rows with NaN"):
+        s = np.ones((100, 3)) * 10
+        s[3] = np.nan
+        oc.initial_normals(p, viewpoint=s)
+
+
+def _organized_frame(tmp_path, viewpoint_line="0 0 0 0 1 0 0"):
+    """A 64 x 48 depth frame of a sphere in front of a wall (camera at the origin), NaN pixels, PCD."""
+    import open3d as o3d
+
+    from ocmg_o3d.cloud_io import write_cloud
+
+    w, h, f = 64, 48, 52.5
+    u, v = np.meshgrid(np.arange(w) - w / 2 + 0.5, np.arange(h) - h / 2 + 0.5)
+    d = np.stack([u / f, v / f, np.ones_like(u)], -1).reshape(-1, 3)
+    d /= np.linalg.norm(d, axis=1, keepdims=True)
+    c, r = np.array([0, 0, 1.0]), 0.3  # sphere; wall at z = 1.6
+    b = d @ c
+    disc = b ** 2 - (c @ c - r * r)
+    t_s = np.where(disc > 0, b - np.sqrt(np.maximum(disc, 0)), np.inf)
+    t_w = 1.6 / d[:, 2]
+    pts = d * np.minimum(t_s, t_w)[:, None]
+    pts[np.random.default_rng(0).random(len(pts)) < 0.1] = np.nan  # missing pixels
+    t = o3d.t.geometry.PointCloud(o3d.core.Tensor(pts.astype(np.float32)))
+    path = tmp_path / "frame.pcd"
+    write_cloud(path, t, layout={"width": w, "height": h, "viewpoint": tuple(map(float, viewpoint_line.split()))})
+    return path, pts
+
+
+def test_read_viewpoint(tmp_path):
+    path, _ = _organized_frame(tmp_path, "0.5 0 -1 0 1 0 0")
+    assert np.allclose(oc.read_viewpoint(path), [0.5, 0, -1])
+    (tmp_path / "default").mkdir()
+    path2, _ = _organized_frame(tmp_path / "default", "0 0 0 1 0 0 0")
+    assert oc.read_viewpoint(path2) is None  # the default line written when no sensor is known
+    assert np.allclose(oc.read_viewpoint(path2, default_is_sensor=True), 0)
+
+
+def _run(*args):
+    return subprocess.run([sys.executable, "-m", "ocmg_o3d", *map(str, args)], capture_output=True, text=True,
+                          timeout=300)
+
+
+def test_cli_organized_frame_keep_drop_error(tmp_path):
+    import open3d as o3d
+
+    from ocmg_o3d.cloud_io import pcd_layout
+
+    src, pts = _organized_frame(tmp_path)
+    bad = ~np.isfinite(pts).all(axis=1)
+    out = tmp_path / "out.pcd"
+    r = _run("init", src, out)
+    assert r.returncode == 0, r.stderr[-2000:]
+    assert "the file's VIEWPOINT" in r.stdout and f"{int(bad.sum())} of {len(pts)} points are invalid" in r.stdout
+    lay = pcd_layout(out)
+    assert (lay["width"], lay["height"]) == (64, 48) and lay["viewpoint"] == (0, 0, 0, 0, 1, 0, 0)
+    t = o3d.t.io.read_point_cloud(str(out))
+    n, p = t.point.normals.numpy().astype(np.float64), t.point.positions.numpy().astype(np.float64)
+    assert len(p) == len(pts) and np.array_equal(np.isnan(p).any(axis=1), bad)
+    assert np.isnan(n[bad]).all() and np.isfinite(n[~bad]).all()
+    assert (np.einsum("ij,ij->i", n[~bad], -p[~bad]) > 0).all()
+    r = _run("init", src, tmp_path / "dropped.ply", "--invalid", "drop")
+    assert r.returncode == 0 and f"dropped {int(bad.sum())} of {len(pts)}" in r.stdout, r.stderr[-2000:]
+    assert len(o3d.t.io.read_point_cloud(str(tmp_path / "dropped.ply")).point.positions) == int((~bad).sum())
+    r = _run("refine", src, tmp_path / "x.pcd", "--invalid", "error")
+    assert r.returncode == 2 and f"{int(bad.sum())} of {len(pts)} points are invalid" in r.stderr, r.stderr
+
+
+def test_cli_sensor_fields_and_viewpoint_option(tmp_path, views):
+    import open3d as o3d
+
+    m = views["merged"]
+    idx = np.sort(np.random.default_rng(0).choice(len(m.points), 20000, replace=False))
+    t = o3d.t.geometry.PointCloud(o3d.core.Tensor(m.points[idx]))
+    for i, a in enumerate("xyz"):
+        t.point["s" + a] = o3d.core.Tensor(m.sensors[idx, i:i + 1])
+    src = tmp_path / "merged.ply"
+    o3d.t.io.write_point_cloud(str(src), t)
+    r = _run("init", src, tmp_path / "out.ply", "--sensor-fields", "sx,sy,sz")
+    assert r.returncode == 0, r.stderr[-2000:]
+    n = o3d.t.io.read_point_cloud(str(tmp_path / "out.ply")).point.normals.numpy()
+    assert scans.facing(n, m.points[idx], m.sensors[idx]) >= 99.0
+    r = _run("init", src, tmp_path / "out2.ply", "--sensor-fields", "sx,nope,sz")
+    assert r.returncode == 2 and "has no attribute nope" in r.stderr, r.stderr
+    r = _run("init", src, tmp_path / "out3.ply", "--viewpoint", "1,2")
+    assert r.returncode == 2 and "--viewpoint must be x,y,z" in r.stderr, r.stderr
+
+
+@pytest.mark.shared
+@pytest.mark.parametrize("name", ["frame_20121214T142255.814212.pcd", "five_people.pcd",
+                                  "frame_20121214T142256.068683.pcd", "frame_20121214T142256.332395.pcd"])
+def test_real_frames_face_their_sensor(shared_data, name):
+    from ocmg_o3d.cloud_io import read_cloud
+
+    path = shared_data / "scans" / name
+    p = read_cloud(path, invalid="drop").point.positions.numpy().astype(np.float64)
+    p = p[np.sort(np.random.default_rng(0).choice(len(p), 30000, replace=False))]
+    sensor = np.zeros(3)  # MANIFEST.tsv: every frame's sensor is at the origin
+    vp = oc.read_viewpoint(path)
+    n, info, warned = _init(p, viewpoint=vp)
+    assert scans.facing(n, p, np.broadcast_to(sensor, p.shape)) >= 99.5, (info, scans.facing(n, p, sensor))
+    n, info, warned = _init(p)  # no viewpoint: the origin must pass as the sensor
+    assert info.orientation == "origin" and not warned, info
+    assert scans.facing(n, p, np.broadcast_to(sensor, p.shape)) >= 97.0
