@@ -322,8 +322,12 @@ def _ship_model(a) -> int:
 
 
 def _gallery(a) -> int:
-    from .apps.gallery import render_gallery
+    from .apps.gallery import render_gallery, render_scan_gallery
 
+    if a.scan:
+        for p in render_scan_gallery(a.scan, a.out, n_points=a.points, seed=a.seed, model=a.model):
+            print(f"wrote {p}")
+        return 0
     for p in render_gallery(a.out, shapes=tuple(a.shapes.split(",")), noise=a.noise, n_points=a.points,
                             seed=a.seed, model=a.model):
         print(f"wrote {p}")
@@ -471,6 +475,8 @@ def _parser() -> argparse.ArgumentParser:
     g.add_argument("--points", type=int, default=100_000)
     g.add_argument("--seed", type=int, default=0)
     g.add_argument("--model", default=None, help="weights for the refined normals (default: shipped)")
+    g.add_argument("--scan", default="", help="a real scan (.pcd with VIEWPOINT): normals, facing maps and Poisson "
+                                              "surfaces of it instead of the analytic shapes")
     g.set_defaults(func=_gallery)
     return p
 

@@ -52,8 +52,12 @@ CAMERA_HALF_ANGLE = 55.0
 PANORAMIC = 0.25
 PANORAMIC_ONE_SIDED = 0.9
 #: ... and the origin is no farther from their centroid than this many times their diagonal
-#: (survey coordinates put the origin far away)
+#: (survey coordinates put the origin far away) ...
 MAX_DISTANCE = 10.0
+#: ... and at least this share of the points is seen more than MIN_INCIDENCE_DEG away from grazing
+#: (a plane through the origin is seen edge-on: no side)
+MIN_INCIDENCE_DEG = 10.0
+MIN_NOT_GRAZING = 0.75
 
 
 def origin_is_sensor(points: np.ndarray, normals: np.ndarray, area: np.ndarray, label: np.ndarray,
@@ -61,9 +65,11 @@ def origin_is_sensor(points: np.ndarray, normals: np.ndarray, area: np.ndarray, 
     """Whether ``origin`` (default 0) passes as the sensor of a cloud stored in its frame.
 
     A cloud stored in its sensor's frame (depth frames, scanner exports) is seen from the origin. That
-    is taken as true only when three checks pass: (1) one-sided: within each connected component
-    (``label``), the consistently oriented ``normals`` mostly face the origin or mostly face away
-    (a sensor sees a surface from one side), at least :data:`ONE_SIDED` of the area; (2) a field of
+    is taken as true only when four checks pass: (0) the origin sees the surfaces, not their edges: at
+    least :data:`MIN_NOT_GRAZING` of the area more than :data:`MIN_INCIDENCE_DEG` from grazing;
+    (1) one-sided: within each connected component (``label``), the consistently oriented ``normals``
+    of those points mostly face the origin or mostly face away (a sensor sees a surface from one side),
+    at least :data:`ONE_SIDED` of the area; (2) a field of
     view: the points lie in a cone of at most :data:`CAMERA_HALF_ANGLE` around their mean direction,
     or, with ``panoramic``, all around the origin (and then :data:`PANORAMIC_ONE_SIDED`); (3) near: the
     origin is within :data:`MAX_DISTANCE` diagonals of the centroid. A closed object seen from outside
@@ -75,28 +81,35 @@ def origin_is_sensor(points: np.ndarray, normals: np.ndarray, area: np.ndarray, 
     -------
     ok : bool
     stats : dict
-        ``one_sided``, ``half_angle_95`` (degrees), ``mean_direction`` (length), ``distance`` (in
-        diagonals): the numbers the checks used.
+        ``not_grazing``, ``one_sided``, ``half_angle_95`` (degrees), ``mean_direction`` (length),
+        ``distance`` (in diagonals): the numbers the checks used.
     """
     o = np.zeros(3) if origin is None else np.asarray(origin, dtype=np.float64)
     rel = points - o
     dist = np.linalg.norm(rel, axis=1)
     diag = float(np.linalg.norm(np.ptp(points, axis=0))) or 1.0
     w = area / area.sum()
-    facing = (np.einsum("ij,ij->i", normals, -rel) > 0).astype(np.float64)
-    n_lab = int(label.max()) + 1
-    wsum = np.bincount(label, weights=w, minlength=n_lab)
-    fsum = np.bincount(label, weights=w * facing, minlength=n_lab)
-    one_sided = float(np.maximum(fsum, wsum - fsum).sum())
     u = rel / np.maximum(dist, np.finfo(float).tiny)[:, None]
+    cos = -np.einsum("ij,ij->i", normals, u)
+    # a sensor sees surfaces, not their edges: the share of points seen at grazing incidence (within
+    # MIN_INCIDENCE_DEG of it, where the side is undecided) must be small
+    seen = np.abs(cos) >= np.sin(np.radians(MIN_INCIDENCE_DEG))
+    not_grazing = float(w[seen].sum())
+    facing = (cos > 0).astype(np.float64)
+    n_lab = int(label.max()) + 1
+    ws = w * seen
+    wsum = np.bincount(label, weights=ws, minlength=n_lab)
+    fsum = np.bincount(label, weights=ws * facing, minlength=n_lab)
+    one_sided = float(np.maximum(fsum, wsum - fsum).sum() / max(not_grazing, np.finfo(float).tiny))
     m = (u * w[:, None]).sum(axis=0)
     m_len = float(np.linalg.norm(m))
     half = float(np.percentile(np.degrees(np.arccos(np.clip(u @ (m / (m_len or 1.0)), -1, 1))), 95))
     distance = float(np.linalg.norm((points * w[:, None]).sum(axis=0) - o)) / diag
     camera = one_sided >= ONE_SIDED and half <= CAMERA_HALF_ANGLE
     around = panoramic and one_sided >= PANORAMIC_ONE_SIDED and m_len < PANORAMIC
-    ok = (camera or around) and distance <= MAX_DISTANCE
-    return ok, {"one_sided": one_sided, "half_angle_95": half, "mean_direction": m_len, "distance": distance}
+    ok = (camera or around) and distance <= MAX_DISTANCE and not_grazing >= MIN_NOT_GRAZING
+    return ok, {"one_sided": one_sided, "half_angle_95": half, "mean_direction": m_len, "distance": distance,
+                "not_grazing": not_grazing}
 
 
 #: the VIEWPOINT line PCL and Open3D write when they know no sensor (position 0, identity rotation)

@@ -11,7 +11,7 @@ from pathlib import Path
 
 import numpy as np
 
-__all__ = ["Renderer", "normal_colors", "error_colors", "render_gallery"]
+__all__ = ["Renderer", "normal_colors", "error_colors", "facing_colors", "render_gallery", "render_scan_gallery"]
 
 
 def normal_colors(normals: np.ndarray) -> np.ndarray:
@@ -156,4 +156,72 @@ def render_gallery(out_dir, *, shapes=("cube_analytic_smooth", "torus_analytic")
                ["noisy input"] + [f"denoised ({k} normals)" for k in denoised],
                path, f"{name}, {noise} noise: normal-guided denoising (15 neighbours, 15 iterations)")
         written.append(path)
+    return written
+
+
+def facing_colors(normals: np.ndarray, points: np.ndarray, sensor) -> np.ndarray:
+    """RGB of a facing map: light grey where ``n . (sensor - p) > 0`` (faces the sensor), red where not."""
+    away = np.einsum("ij,ij->i", normals, np.asarray(sensor, dtype=np.float64) - points) <= 0
+    return np.where(away[:, None], [0.85, 0.05, 0.05], [0.72, 0.74, 0.78])
+
+
+def render_scan_gallery(scan, out_dir, *, n_points: int = 100_000, seed: int = 0, model=None,
+                        depth: int = 8, progress: bool = True) -> list[Path]:
+    """Pictures of a real scan whose file records its sensor (PCD ``VIEWPOINT``; the default line is taken).
+
+    ``<name>_normals.png``: points coloured by normal; ``<name>_facing.png``: facing maps (red: facing
+    away from the sensor) for Open3D PCA+MST (k=30), the initialiser and ocmg without a viewpoint, and
+    ocmg with the file's; ``<name>_poisson.png``: Poisson surfaces (``depth``) from ocmg's normals with
+    and without the viewpoint, and from Open3D PCA+MST. Invalid (NaN) pixels are dropped and
+    ``n_points`` drawn (seeded). Seen from the sensor.
+    """
+    import warnings
+
+    from tqdm import tqdm
+
+    from ..cloud_io import read_cloud
+    from ..eval.bench import get_estimator
+    from ..eval.scans import facing
+    from ..refine import refine_normals_array
+    from ..viewpoint import read_viewpoint
+    from .reconstruction import reconstruct
+
+    scan = Path(scan)
+    sensor = read_viewpoint(scan, default_is_sensor=True)
+    if sensor is None:
+        raise ValueError(f"{scan}: the file records no sensor position (PCD VIEWPOINT)")
+    p = read_cloud(scan, invalid="drop").point.positions.numpy().astype(np.float64)
+    if len(p) > n_points:
+        p = p[np.sort(np.random.default_rng(seed).choice(len(p), n_points, replace=False))]
+    normals = {}
+    steps = [("Open3D PCA+MST k=30", lambda: get_estimator("o3d-k30").fn(p, seed)),
+             ("initialiser", lambda: get_estimator("init").fn(p, seed)),
+             ("ocmg", lambda: refine_normals_array(p, model=model, seed=seed)[0]),
+             ("ocmg + viewpoint", lambda: refine_normals_array(p, viewpoint=sensor, model=model, seed=seed)[0])]
+    for name, fn in tqdm(steps, desc="scan gallery data", disable=not progress):
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")
+            normals[name] = fn()
+    meshes = {k: reconstruct(p, normals=normals[k], depth=depth)
+              for k in ("ocmg + viewpoint", "ocmg", "Open3D PCA+MST k=30")}
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    centre = (p.min(axis=0) + p.max(axis=0)) / 2.0
+    view = sensor - centre
+    r = Renderer()
+    stem = scan.stem.replace(".", "_")
+    written = []
+    path = out / f"{stem}_normals.png"
+    _panel([r.cloud(p, normal_colors(n), view=view) for n in normals.values()], list(normals), path,
+           f"{scan.name}: {len(p)} points coloured by normal (n + 1) / 2, seen from the sensor")
+    written.append(path)
+    path = out / f"{stem}_facing.png"
+    _panel([r.cloud(p, facing_colors(n, p, sensor), view=view) for n in normals.values()],
+           [f"{k}\n{facing(n, p, np.broadcast_to(sensor, p.shape)):.2f} % facing" for k, n in normals.items()],
+           path, f"{scan.name}: red = normal facing away from the sensor")
+    written.append(path)
+    path = out / f"{stem}_poisson.png"
+    _panel([r.mesh(m, view=view) for m in meshes.values()], [f"Poisson from {k}" for k in meshes], path,
+           f"{scan.name}: Poisson surfaces (depth {depth})")
+    written.append(path)
     return written
