@@ -547,7 +547,8 @@ def _initial_normals(pts: np.ndarray, *, k: int | None = None, k_mst: int | None
         p, g = uq[sel], guide[sel]
         g = _orient_o3d(p, g, k_mst, seed + c) if len(sel) >= _MIN_O3D_COMPONENT else _orient_small(p, g)
         closed[c] = _encloses(g, area[sel])
-        if closed[c] and not _outward(p, g, area[sel]):
+        # outward: right for closed components, and the guess for open ones unless a sensor decides below
+        if not _outward(p, g, area[sel]):
             g = -g
             flipped += 1
         guide[sel] = g
@@ -557,8 +558,8 @@ def _initial_normals(pts: np.ndarray, *, k: int | None = None, k_mst: int | None
     if sign_repair and stat <= _REPAIR_MAX_NOISE:
         before = normals.copy()
         normals *= repair_signs(uq, normals, neighbors=nbrs)[:, None]
-        for c, sel in enumerate(members):  # a repaired closed component may have turned inward as a whole
-            if closed[c] and not _outward(uq[sel], normals[sel], area[sel]):
+        for sel in members:  # a repaired component may have turned inward as a whole
+            if not _outward(uq[sel], normals[sel], area[sel]):
                 normals[sel] = -normals[sel]
                 flipped += 1
         repaired = int(np.count_nonzero(np.einsum("ij,ij->i", normals, before) < 0))
@@ -578,11 +579,7 @@ def _initial_normals(pts: np.ndarray, *, k: int | None = None, k_mst: int | None
         if ok:
             faced[sel] = True
         else:
-            # no sensor: keep each open component consistent (MST) and guess its global sign by the outward test
-            for c, msel in enumerate(members):
-                if not closed[c] and not _outward(uq[msel], normals[msel], area[msel]):
-                    normals[msel] = -normals[msel]
-                    flipped += 1
+            # no sensor: each open component keeps the MST's consistent orientation, turned outward: a guess
             guess[sel] = True
             orientation = "guess"
             import warnings
@@ -594,7 +591,8 @@ def _initial_normals(pts: np.ndarray, *, k: int | None = None, k_mst: int | None
                 f"{stats['distance']:.1f} diagonals away): their global sign is a guess. Pass viewpoint= (the "
                 "sensor position, one per point, or 'up' for airborne scans)", OrientationWarning, stacklevel=3)
     if faced.any():
-        # each normal faces the origin (per point: a sensor saw it)
+        # each normal faces the origin, per point: a sensor saw it (at grazing incidence too, where a PCA
+        # normal tilted past the ray is a few degrees off when flipped to face it, not 180)
         toward = origin - uq[faced]
         normals[faced] *= np.where(np.einsum("ij,ij->i", normals[faced], toward) < 0, -1.0, 1.0)[:, None]
         orientation = "origin"
