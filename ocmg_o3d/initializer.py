@@ -574,22 +574,18 @@ def _initial_normals(pts: np.ndarray, *, k: int | None = None, k_mst: int | None
     if ok:
         faced[:] = True
     elif open_pts.any():
-        sel = np.flatnonzero(open_pts)
-        ok, stats = origin_is_sensor(uq[sel], normals[sel], area[sel], label[sel], origin=origin, panoramic=True)
-        if ok:
-            faced[sel] = True
-        else:
-            # no sensor: each open component keeps the MST's consistent orientation, turned outward: a guess
-            guess[sel] = True
-            orientation = "guess"
-            import warnings
+        # no sensor: each open component keeps the MST's consistent orientation, turned outward: a guess
+        guess[np.flatnonzero(open_pts)] = True
+        orientation = "guess"
+        import warnings
 
-            warnings.warn(
-                f"{int(guess[inverse].sum())} of {len(pts)} points lie on open surfaces (scans, scenes) and no "
-                f"viewpoint was given; the origin does not pass as their sensor (one-sided "
-                f"{stats['one_sided']:.2f}, field of view {stats['half_angle_95']:.0f} deg, "
-                f"{stats['distance']:.1f} diagonals away): their global sign is a guess. Pass viewpoint= (the "
-                "sensor position, one per point, or 'up' for airborne scans)", OrientationWarning, stacklevel=3)
+        warnings.warn(
+            f"{int(guess[inverse].sum())} of {len(pts)} points lie on open surfaces (scans, scenes) and no "
+            f"viewpoint was given; the origin does not pass as their sensor (seen away from grazing "
+            f"{stats['not_grazing']:.2f}, one-sided {stats['one_sided']:.2f}, field of view "
+            f"{stats['half_angle_95']:.0f} deg, {stats['distance']:.1f} diagonals away): their global sign is a "
+            "guess. Pass viewpoint= (the sensor position, one per point, or 'up' for airborne scans)",
+            OrientationWarning, stacklevel=3)
     if faced.any():
         # each normal faces the origin, per point: a sensor saw it (at grazing incidence too, where a PCA
         # normal tilted past the ray is a few degrees off when flipped to face it, not 180)

@@ -45,12 +45,9 @@ class OrientationWarning(UserWarning):
 #: per component, so a component's global sign does not matter) ...
 ONE_SIDED = 0.75
 #: ... and the points lie within this angle (95th percentile, degrees) of their mean direction seen
-#: from the origin (a camera's field of view) ...
+#: from the origin (a camera's field of view; a panoramic scan all around its scanner does not pass:
+#: an object stored around its own centre looks the same from there) ...
 CAMERA_HALF_ANGLE = 55.0
-#: ... or, for open surfaces only, all around it (mean unit direction shorter than this: a panoramic
-#: scanner), then with at least PANORAMIC_ONE_SIDED one-sided ...
-PANORAMIC = 0.25
-PANORAMIC_ONE_SIDED = 0.9
 #: ... and the origin is no farther from their centroid than this many times their diagonal
 #: (survey coordinates put the origin far away) ...
 MAX_DISTANCE = 10.0
@@ -61,7 +58,7 @@ MIN_NOT_GRAZING = 0.75
 
 
 def origin_is_sensor(points: np.ndarray, normals: np.ndarray, area: np.ndarray, label: np.ndarray,
-                     origin: np.ndarray | None = None, *, panoramic: bool = False) -> tuple[bool, dict]:
+                     origin: np.ndarray | None = None) -> tuple[bool, dict]:
     """Whether ``origin`` (default 0) passes as the sensor of a cloud stored in its frame.
 
     A cloud stored in its sensor's frame (depth frames, scanner exports) is seen from the origin. That
@@ -70,12 +67,12 @@ def origin_is_sensor(points: np.ndarray, normals: np.ndarray, area: np.ndarray, 
     (1) one-sided: within each connected component (``label``), the consistently oriented ``normals``
     of those points mostly face the origin or mostly face away (a sensor sees a surface from one side),
     at least :data:`ONE_SIDED` of the area; (2) a field of
-    view: the points lie in a cone of at most :data:`CAMERA_HALF_ANGLE` around their mean direction,
-    or, with ``panoramic``, all around the origin (and then :data:`PANORAMIC_ONE_SIDED`); (3) near: the
-    origin is within :data:`MAX_DISTANCE` diagonals of the centroid. A closed object seen from outside
-    fails (1) (its far side faces away), an object stored around its own centre fails (2) (a view of it
-    spans about a hemisphere from there; ``panoramic`` is only used on open surfaces), a survey tile
-    fails (3).
+    view: the points lie in a cone of at most :data:`CAMERA_HALF_ANGLE` around their mean direction;
+    (3) near: the origin is within :data:`MAX_DISTANCE` diagonals of the centroid. A closed object seen
+    from outside fails (1) (its far side faces away), a merged scan of an object stored around its own
+    centre fails (2), a survey tile fails (3). Not told apart: one view of a convex object stored around
+    its own centre passes (from there its visible cap is one-sided and narrow) and is then turned
+    inward; give such views their viewpoint (BENCHMARKS.md section 7 counts how often this happens).
 
     Returns
     -------
@@ -105,9 +102,8 @@ def origin_is_sensor(points: np.ndarray, normals: np.ndarray, area: np.ndarray, 
     m_len = float(np.linalg.norm(m))
     half = float(np.percentile(np.degrees(np.arccos(np.clip(u @ (m / (m_len or 1.0)), -1, 1))), 95))
     distance = float(np.linalg.norm((points * w[:, None]).sum(axis=0) - o)) / diag
-    camera = one_sided >= ONE_SIDED and half <= CAMERA_HALF_ANGLE
-    around = panoramic and one_sided >= PANORAMIC_ONE_SIDED and m_len < PANORAMIC
-    ok = (camera or around) and distance <= MAX_DISTANCE and not_grazing >= MIN_NOT_GRAZING
+    ok = (one_sided >= ONE_SIDED and half <= CAMERA_HALF_ANGLE and distance <= MAX_DISTANCE
+          and not_grazing >= MIN_NOT_GRAZING)
     return ok, {"one_sided": one_sided, "half_angle_95": half, "mean_direction": m_len, "distance": distance,
                 "not_grazing": not_grazing}
 

@@ -235,3 +235,22 @@ def test_real_frames_face_their_sensor(shared_data, name):
     n, info, warned = _init(p)  # no viewpoint: the origin must pass as the sensor
     assert info.orientation == "origin" and not warned, info
     assert scans.facing(n, p, np.broadcast_to(sensor, p.shape)) >= 97.0
+
+
+def test_facing_colors_mark_points_facing_away():
+    from ocmg_o3d.apps.gallery import facing_colors
+
+    p = np.array([[0, 0, 1.0], [0, 0, 2.0]])
+    c = facing_colors(np.array([[0, 0, -1.0], [0, 0, 1.0]]), p, np.zeros(3))
+    assert c[0, 0] < 0.8 and c[1, 0] > 0.8 and c[1, 1] < 0.1, c  # grey facing, red away
+
+
+def test_scan_gallery_renders_headless(tmp_path):
+    from PIL import Image
+
+    src, _ = _organized_frame(tmp_path)
+    r = _run("gallery", "--scan", src, "--out", tmp_path / "g", "--points", "3000")
+    assert r.returncode == 0, r.stderr[-3000:]
+    for kind in ("normals", "facing", "poisson"):
+        im = np.asarray(Image.open(tmp_path / "g" / f"frame_{kind}.png").convert("RGB"))
+        assert im.reshape(-1, 3).std(axis=0).max() > 10, f"{kind} picture is blank"

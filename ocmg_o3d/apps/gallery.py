@@ -41,42 +41,51 @@ class Renderer:
         self._r = o3d.visualization.rendering.OffscreenRenderer(int(width), int(height))
         self._r.scene.set_background([1.0, 1.0, 1.0, 1.0])
 
-    def _camera(self, pts: np.ndarray, view) -> None:
+    def _camera(self, pts: np.ndarray, view, eye=None, up=None) -> None:
         centre = (pts.min(axis=0) + pts.max(axis=0)) / 2.0
-        radius = float(np.linalg.norm(np.ptp(pts, axis=0))) / 2.0 or 1.0
-        d = np.asarray(view, dtype=np.float64)
-        d /= np.linalg.norm(d)
-        eye = centre + d * radius * 2.6
-        up = np.array([0.0, 0.0, 1.0]) if abs(d[2]) < 0.9 else np.array([0.0, 1.0, 0.0])
-        self._r.setup_camera(45.0, centre, eye, up)
+        if eye is None:
+            radius = float(np.linalg.norm(np.ptp(pts, axis=0))) / 2.0 or 1.0
+            d = np.asarray(view, dtype=np.float64)
+            d /= np.linalg.norm(d)
+            eye = centre + d * radius * 2.6
+        else:
+            d = np.asarray(eye, dtype=np.float64) - centre
+            d /= np.linalg.norm(d)
+        if up is None:
+            up = np.array([0.0, 0.0, 1.0]) if abs(d[2]) < 0.9 else np.array([0.0, 1.0, 0.0])
+        self._r.setup_camera(45.0, centre, np.asarray(eye, dtype=np.float64), np.asarray(up, dtype=np.float64))
 
-    def cloud(self, points, colors, *, view=(1.0, -1.2, 0.8), point_size: float = 2.0) -> np.ndarray:
-        """Render a coloured cloud; returns an ``(H, W, 3) uint8`` image."""
+    def cloud(self, points, colors, *, view=(1.0, -1.2, 0.8), point_size: float = 2.0, eye=None,
+              up=None) -> np.ndarray:
+        """Render a coloured cloud; returns an ``(H, W, 3) uint8`` image.
+
+        ``eye`` (a camera position, e.g. a scan's sensor) overrides ``view``; ``up``: the image's up vector.
+        """
         o3d = self._o3d
         pts = np.asarray(points, dtype=np.float64)
         pc = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(pts))
         pc.colors = o3d.utility.Vector3dVector(np.asarray(colors, dtype=np.float64))
         mat = o3d.visualization.rendering.MaterialRecord()
         mat.shader, mat.point_size = "defaultUnlit", float(point_size)
-        return self._draw(pc, mat, pts, view)
+        return self._draw(pc, mat, pts, view, eye, up)
 
-    def mesh(self, mesh, *, view=(1.0, -1.2, 0.8), color=(0.75, 0.78, 0.85)) -> np.ndarray:
-        """Render a lit triangle mesh; returns an ``(H, W, 3) uint8`` image."""
+    def mesh(self, mesh, *, view=(1.0, -1.2, 0.8), color=(0.75, 0.78, 0.85), eye=None, up=None) -> np.ndarray:
+        """Render a lit triangle mesh; returns an ``(H, W, 3) uint8`` image (``eye``, ``up`` as :meth:`cloud`)."""
         o3d = self._o3d
         m = o3d.geometry.TriangleMesh(mesh)
         m.compute_vertex_normals()
         m.paint_uniform_color(list(color))
         mat = o3d.visualization.rendering.MaterialRecord()
         mat.shader = "defaultLit"
-        return self._draw(m, mat, np.asarray(m.vertices), view)
+        return self._draw(m, mat, np.asarray(m.vertices), view, eye, up)
 
-    def _draw(self, geom, mat, pts, view) -> np.ndarray:
+    def _draw(self, geom, mat, pts, view, eye=None, up=None) -> np.ndarray:
         scene = self._r.scene
         scene.clear_geometry()
         scene.add_geometry("g", geom, mat)
         scene.scene.set_sun_light([-0.5, 0.5, -1.0], [1.0, 1.0, 1.0], 75000)
         scene.scene.enable_sun_light(True)
-        self._camera(pts, view)
+        self._camera(pts, view, eye, up)
         return np.asarray(self._r.render_to_image()).copy()
 
 
@@ -92,7 +101,7 @@ def _panel(images, titles, path, suptitle: str) -> None:
         ax.set_title(t, fontsize=9)
         ax.axis("off")
     fig.suptitle(suptitle, fontsize=10)
-    fig.tight_layout()
+    fig.tight_layout(rect=(0, 0, 1, 0.93))
     fig.savefig(path, dpi=100)
     plt.close(fig)
 
@@ -160,9 +169,22 @@ def render_gallery(out_dir, *, shapes=("cube_analytic_smooth", "torus_analytic")
 
 
 def facing_colors(normals: np.ndarray, points: np.ndarray, sensor) -> np.ndarray:
-    """RGB of a facing map: light grey where ``n . (sensor - p) > 0`` (faces the sensor), red where not."""
+    """RGB of a facing map: blue-grey where ``n . (sensor - p) > 0`` (faces the sensor), red where not."""
     away = np.einsum("ij,ij->i", normals, np.asarray(sensor, dtype=np.float64) - points) <= 0
-    return np.where(away[:, None], [0.85, 0.05, 0.05], [0.72, 0.74, 0.78])
+    return np.where(away[:, None], [0.85, 0.05, 0.05], [0.35, 0.45, 0.6])
+
+
+def _shaded(mesh, light) -> np.ndarray:
+    """Vertex colours of ``mesh`` lit by a directional ``light`` (Lambert, two-sided ambient)."""
+    import open3d as o3d
+
+    m = o3d.geometry.TriangleMesh(mesh)
+    m.compute_vertex_normals()
+    n = np.asarray(m.vertex_normals)
+    d = np.asarray(light, dtype=np.float64)
+    d = d / (np.linalg.norm(d) or 1.0)
+    lam = np.clip(n @ d, 0.0, 1.0)
+    return np.clip(np.array([0.75, 0.78, 0.85])[None, :] * (0.2 + 0.8 * lam)[:, None], 0, 1)
 
 
 def render_scan_gallery(scan, out_dir, *, n_points: int = 100_000, seed: int = 0, model=None,
@@ -206,22 +228,29 @@ def render_scan_gallery(scan, out_dir, *, n_points: int = 100_000, seed: int = 0
               for k in ("ocmg + viewpoint", "ocmg", "Open3D PCA+MST k=30")}
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
+    # seen from the sensor, image up = the camera's -y (depth cameras store y pointing down); a sensor at the
+    # centre of its points (a panoramic scan) is looked at from farther back
     centre = (p.min(axis=0) + p.max(axis=0)) / 2.0
-    view = sensor - centre
+    eye = sensor if np.linalg.norm(sensor - centre) > 0.1 * np.linalg.norm(np.ptp(p, axis=0)) else None
+    cam = {"eye": eye, "up": np.array([0.0, -1.0, 0.0]), "view": sensor - centre if eye is not None else (1, -1.2, 0.8)}
     r = Renderer()
     stem = scan.stem.replace(".", "_")
     written = []
     path = out / f"{stem}_normals.png"
-    _panel([r.cloud(p, normal_colors(n), view=view) for n in normals.values()], list(normals), path,
+    _panel([r.cloud(p, normal_colors(n), **cam) for n in normals.values()], list(normals), path,
            f"{scan.name}: {len(p)} points coloured by normal (n + 1) / 2, seen from the sensor")
     written.append(path)
     path = out / f"{stem}_facing.png"
-    _panel([r.cloud(p, facing_colors(n, p, sensor), view=view) for n in normals.values()],
+    _panel([r.cloud(p, facing_colors(n, p, sensor), **cam) for n in normals.values()],
            [f"{k}\n{facing(n, p, np.broadcast_to(sensor, p.shape)):.2f} % facing" for k, n in normals.items()],
            path, f"{scan.name}: red = normal facing away from the sensor")
     written.append(path)
     path = out / f"{stem}_poisson.png"
-    _panel([r.mesh(m, view=view) for m in meshes.values()], [f"Poisson from {k}" for k in meshes], path,
-           f"{scan.name}: Poisson surfaces (depth {depth})")
+    # the meshes are drawn as their shaded vertices: the OffscreenRenderer's lit mesh shader stalled on these
+    # scene meshes (as on the torus before, see the README), its unlit point shader does not
+    light = (eye if eye is not None else centre + np.asarray(cam["view"], dtype=np.float64)) - centre
+    _panel([r.cloud(np.asarray(m.vertices), _shaded(m, light), point_size=2.5, **cam) for m in meshes.values()],
+           [f"Poisson from {k}\n{len(m.triangles)} triangles" for k, m in meshes.items()], path,
+           f"{scan.name}: Poisson surfaces (depth {depth}), vertices shaded by a headlight")
     written.append(path)
     return written
