@@ -193,8 +193,8 @@ def render_scan_gallery(scan, out_dir, *, n_points: int = 100_000, seed: int = 0
 
     ``<name>_normals.png``: points coloured by normal; ``<name>_facing.png``: facing maps (red: facing
     away from the sensor) for Open3D PCA+MST (k=30), the initialiser and ocmg without a viewpoint, and
-    ocmg with the file's; ``<name>_poisson.png``: Poisson surfaces (``depth``) from ocmg's normals with
-    and without the viewpoint, and from Open3D PCA+MST. Invalid (NaN) pixels are dropped and
+    ocmg with the file's; ``<name>_poisson.png``: Poisson surfaces (``depth``, lowest-density 10 % of
+    vertices trimmed) from ocmg's normals with and without the viewpoint, and from Open3D PCA+MST. Invalid (NaN) pixels are dropped and
     ``n_points`` drawn (seeded). Seen from the sensor.
     """
     import warnings
@@ -224,7 +224,8 @@ def render_scan_gallery(scan, out_dir, *, n_points: int = 100_000, seed: int = 0
         with warnings.catch_warnings():
             warnings.simplefilter("ignore")
             normals[name] = fn()
-    meshes = {k: reconstruct(p, normals=normals[k], depth=depth)
+    # trim: the lowest-density 10 % of vertices, the closing bubble Poisson puts around an open scene
+    meshes = {k: reconstruct(p, normals=normals[k], depth=depth, trim=0.1)
               for k in ("ocmg + viewpoint", "ocmg", "Open3D PCA+MST k=30")}
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
