@@ -479,7 +479,7 @@ def _initial_normals(pts: np.ndarray, *, k: int | None = None, k_mst: int | None
     centre = (lo + hi) / 2.0
     scale = float(np.linalg.norm(hi - lo))
     q = (pts - centre) / scale
-    uq, first, inverse = np.unique(q, axis=0, return_index=True, return_inverse=True)
+    uq, inverse = np.unique(q, axis=0, return_inverse=True)
     inverse = inverse.reshape(-1)
     n = len(uq)
     if n < 3:
@@ -523,8 +523,7 @@ def _initial_normals(pts: np.ndarray, *, k: int | None = None, k_mst: int | None
         # Open3D's PCA sums x x^T before subtracting the mean: in the cloud's frame, a component far smaller
         # than the cloud loses its covariance to rounding (a 1e-3 sphere beside a 1e3 one: 34 deg off);
         # such components are estimated again in their own frame
-        local = (uq[sel] - uq[sel].mean(axis=0)) / float(np.linalg.norm(np.ptp(uq[sel], axis=0)))
-        normals[sel] = _pca_o3d(local, max(min(k, len(sel)), 3))
+        normals[sel] = _pca_o3d(_own_frame(uq[sel]), max(min(k, len(sel)), 3))
 
     if rays is not None:
         # a sensor saw every point: each normal faces its own sensor (Open3D's towards-camera rule, per point)
@@ -534,10 +533,8 @@ def _initial_normals(pts: np.ndarray, *, k: int | None = None, k_mst: int | None
         return _Oriented(out, info, rays, np.zeros(len(pts), dtype=bool))
 
     guide = normals.copy() if k_orient == k else _pca_o3d(uq, max(k_orient, 3))
-    for sel in small:
-        if k_orient != k:
-            local = (uq[sel] - uq[sel].mean(axis=0)) / float(np.linalg.norm(np.ptp(uq[sel], axis=0)))
-            guide[sel] = _pca_o3d(local, max(min(k_orient, len(sel)), 3))
+    for sel in small if k_orient != k else ():
+        guide[sel] = _pca_o3d(_own_frame(uq[sel]), max(min(k_orient, len(sel)), 3))
     # the k-th neighbour distance as a per-point area proxy for the volume test
     spacing = dist[:, kg]
     area = spacing * spacing
@@ -602,6 +599,11 @@ def _initial_normals(pts: np.ndarray, *, k: int | None = None, k_mst: int | None
     info = InitInfo(k, k_mst, stat, n, int(n_comp), flipped, repaired, orientation=orientation,
                     open_points=int(open_pts[inverse].sum()))
     return _Oriented(out, info, out_rays, guess[inverse])
+
+
+def _own_frame(points: np.ndarray) -> np.ndarray:
+    """``points`` centred on their mean and scaled to a unit bounding-box diagonal."""
+    return (points - points.mean(axis=0)) / float(np.linalg.norm(np.ptp(points, axis=0)))
 
 
 def _encloses(normals: np.ndarray, area: np.ndarray) -> bool:
