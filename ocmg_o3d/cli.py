@@ -57,7 +57,6 @@ def _scan_input(a):
     import open3d as o3d
 
     from .cloud_io import invalid_rows, pcd_layout, read_cloud
-    from .viewpoint import read_viewpoint
 
     full = read_cloud(a.input, invalid="error" if a.invalid == "error" else "keep")
     bad = invalid_rows(full)
@@ -68,19 +67,8 @@ def _scan_input(a):
     valid = full.select_by_mask(o3d.core.Tensor(~bad)) if bad.any() else full
     if bad.any():
         print(f"{int(bad.sum())} of {len(bad)} points are invalid (NaN): kept in place with NaN normals")
-    vp, source = None, "none"
-    if a.viewpoint is not None and a.viewpoint.lower() != "none":
-        if a.viewpoint.lower() == "up":
-            vp, source = "up", "--viewpoint up"
-        else:
-            try:
-                vp = np.array([float(x) for x in a.viewpoint.split(",")], dtype=np.float64)
-            except ValueError:
-                vp = np.zeros(0)
-            if vp.shape != (3,):
-                raise ValueError(f"--viewpoint must be x,y,z, 'up' or 'none'; got {a.viewpoint!r}")
-            source = "--viewpoint"
-    elif a.viewpoint is None and a.sensor_fields:
+    vp, source = _viewpoint_option(a)
+    if a.viewpoint is None and a.sensor_fields:
         names = a.sensor_fields.split(",")
         missing = [k for k in names if k not in valid.point]
         if missing:
@@ -92,13 +80,9 @@ def _scan_input(a):
             raise ValueError(f"--sensor-fields {a.sensor_fields} give {vp.shape[1]} columns; need 3 "
                              "(three scalar fields, or one field of three)")
         source = f"--sensor-fields {a.sensor_fields}"
-    elif a.viewpoint is None:
-        vp = read_viewpoint(a.input)
-        if vp is not None:
-            source = f"the file's VIEWPOINT {vp.tolist()}"
     print(f"viewpoint: {source}" + ("" if vp is not None else
-                                    " (closed surfaces outward; open ones face the origin if it passes as "
-                                    "their sensor, else their global sign is a guess)"))
+                                    " (closed surfaces outward; a cloud in its camera's frame faces the origin "
+                                    "if that passes as the sensor, else open surfaces' global sign is a guess)"))
     layout = pcd_layout(a.input) if Path(a.output).suffix.lower() == ".pcd" else None
     return full, bad, valid, vp, layout
 
@@ -152,7 +136,7 @@ def _normals_for(a, pcd):
     from .initializer import initial_normals
     from .refine import refine_normals
 
-    vp = _viewpoint_option(a)
+    vp, _ = _viewpoint_option(a)
     if a.normals == "given":
         if cloud_normals(pcd) is None:
             raise ValueError(f"{a.input} has no normals; use --normals ocmg or initial")
@@ -163,23 +147,23 @@ def _normals_for(a, pcd):
 
 
 def _viewpoint_option(a):
-    """``--viewpoint`` of reconstruct / denoise (x,y,z or up), else the input file's PCD VIEWPOINT, else None."""
+    """``(viewpoint, where it came from)``: ``--viewpoint`` (x,y,z, up or none), else the input file's PCD
+    VIEWPOINT, else ``(None, "none")``. ``--sensor-fields`` is read by :func:`_scan_input`."""
     from .viewpoint import read_viewpoint
 
     v = getattr(a, "viewpoint", None)
     if v is None:
-        return read_viewpoint(a.input)
-    if v.lower() == "none":
-        return None
-    if v.lower() == "up":
-        return "up"
+        vp = None if getattr(a, "sensor_fields", "") else read_viewpoint(a.input)
+        return vp, "none" if vp is None else f"the file's VIEWPOINT {vp.tolist()}"
+    if v.lower() in ("none", "up"):
+        return (None, "none") if v.lower() == "none" else ("up", "--viewpoint up")
     try:
         vp = np.array([float(x) for x in v.split(",")], dtype=np.float64)
     except ValueError:
         vp = np.zeros(0)
     if vp.shape != (3,):
         raise ValueError(f"--viewpoint must be x,y,z, 'up' or 'none'; got {v!r}")
-    return vp
+    return vp, "--viewpoint"
 
 
 def _reconstruct(a) -> int:

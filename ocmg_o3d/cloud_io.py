@@ -36,7 +36,8 @@ from pathlib import Path
 
 import numpy as np
 
-__all__ = ["read_cloud", "write_cloud", "pcd_layout", "invalid_rows", "FORMATS", "INVALID"]
+__all__ = ["read_cloud", "write_cloud", "pcd_layout", "pcd_header", "invalid_rows", "FORMATS", "INVALID",
+           "DEFAULT_PCD_VIEWPOINT"]
 
 #: What :func:`read_cloud` does with NaN / Inf points (organized depth frames' missing pixels).
 INVALID = ("keep", "drop", "error")
@@ -120,25 +121,57 @@ def invalid_rows(pcd) -> np.ndarray:
     return ~np.isfinite(pcd.point.positions.numpy()).all(axis=1)
 
 
+#: the VIEWPOINT line PCL and Open3D write when they know no sensor (position 0, identity rotation)
+DEFAULT_PCD_VIEWPOINT = (0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0)
+
+
 def pcd_layout(path) -> dict | None:
-    """``{"width", "height", "viewpoint"}`` of a PCD file (``viewpoint``: the 7 numbers of its line), or None.
+    """``{"width", "height", "viewpoint"}`` of a PCD file, or ``None`` for other formats.
 
-    ``None`` for other formats. Pass it to :func:`write_cloud` to write the same layout back.
+    ``viewpoint``: the 7 numbers ``tx ty tz qw qx qy qz`` of its ``VIEWPOINT`` line, or ``None`` when it
+    has none. Pass the dict to :func:`write_cloud` to write the same layout back.
+
+    Raises
+    ------
+    ValueError
+        A malformed ``WIDTH``, ``HEIGHT`` or ``VIEWPOINT`` line.
     """
-    from .viewpoint import pcd_header
-
     p = Path(path)
     if p.suffix.lower() != ".pcd" or not p.is_file():
         return None
     h = pcd_header(p)
     try:
         width, height = int(h.get("WIDTH", "0")), int(h.get("HEIGHT", "1"))
-        vp = tuple(float(x) for x in h.get("VIEWPOINT", "0 0 0 1 0 0 0").split())
     except ValueError as exc:
         raise ValueError(f"{p}: malformed PCD header ({exc})") from exc
-    if len(vp) != 7:
-        raise ValueError(f"{p}: malformed PCD VIEWPOINT line {h.get('VIEWPOINT')!r}")
+    vp = h.get("VIEWPOINT")
+    if vp is not None:
+        try:
+            vals = tuple(float(x) for x in vp.split())
+        except ValueError:
+            vals = ()
+        if len(vals) != 7 or not np.isfinite(vals).all():
+            raise ValueError(f"{p}: malformed PCD VIEWPOINT line {vp!r} (need tx ty tz qw qx qy qz)")
+        vp = vals
     return {"width": width, "height": height, "viewpoint": vp}
+
+
+def pcd_header(path) -> dict:
+    """The text header of a PCD file as ``{KEY: rest of the line}`` (up to and including ``DATA``)."""
+    out = {}
+    with open(path, "rb") as f:
+        for _ in range(64):
+            line = f.readline()
+            if not line:
+                break
+            text = line.decode("ascii", errors="replace").strip()
+            if not text or text.startswith("#"):
+                continue
+            key, _, rest = text.partition(" ")
+            out[key.upper()] = rest.strip()
+            if key.upper() == "DATA":
+                break
+    return out
 
 
 def _read(src: Path, ext: str):
@@ -297,7 +330,7 @@ def _write_pcd(dst: Path, t, layout: dict) -> None:
     width, height = int(layout.get("width", n)), int(layout.get("height", 1))
     if width * height != n:
         width, height = n, 1
-    vp = " ".join(f"{float(x):g}" for x in layout.get("viewpoint", (0, 0, 0, 1, 0, 0, 0)))
+    vp = " ".join(f"{float(x):g}" for x in (layout.get("viewpoint") or DEFAULT_PCD_VIEWPOINT))
     header = ("# .PCD v0.7 - Point Cloud Data file format\nVERSION 0.7\n"
               f"FIELDS {' '.join(names)}\nSIZE {' '.join(map(str, sizes))}\nTYPE {' '.join(types)}\n"
               f"COUNT {' '.join('1' for _ in names)}\nWIDTH {width}\nHEIGHT {height}\nVIEWPOINT {vp}\n"

@@ -33,6 +33,7 @@ Pipeline, all in float64 on a recentred, unit-diagonal copy of the points:
 
 from __future__ import annotations
 
+import warnings
 from dataclasses import dataclass, replace
 
 import numpy as np
@@ -41,7 +42,7 @@ from scipy.sparse.csgraph import breadth_first_order, connected_components, mini
 from scipy.spatial import cKDTree
 
 from ._validation import as_points, as_view_rays, check_spans_plane
-from .viewpoint import OrientationWarning, origin_is_sensor
+from .viewpoint import OrientationWarning, face, origin_is_sensor
 
 __all__ = ["InitInfo", "noise_statistic", "choose_k", "repair_signs", "isolated_points", "estimate_initial_normals",
            "initial_normals"]
@@ -104,8 +105,8 @@ class InitInfo:
     orientation : str
         How the global signs were chosen: ``"viewpoint"`` (each normal faces
         the given sensor), ``"outward"`` (every component encloses a volume
-        and points out of it), ``"origin"`` (open surfaces face the origin,
-        which passed as their sensor; closed ones point outward) or
+        and points out of it), ``"origin"`` (every normal faces the origin,
+        which passed as the sensor: a cloud stored in its camera's frame) or
         ``"guess"`` (open surfaces, no sensor: consistent, but the global
         sign is a guess; an :class:`OrientationWarning` says so).
     open_points : int
@@ -383,12 +384,17 @@ def estimate_initial_normals(points, *, viewpoint=None, k: int | None = None, k_
         Non-finite coordinates, fewer than 3 points, all points identical or
         collinear, or a non-positive ``k``.
     """
-    pts = as_points(points, min_points=3)
+    res = _validated_initial(as_points(points, min_points=3), viewpoint=viewpoint, k=k, k_mst=k_mst,
+                             k_orient=k_orient, sign_repair=sign_repair, seed=seed)
+    return (res.normals, res.info) if return_info else res.normals
+
+
+def _validated_initial(pts: np.ndarray, *, viewpoint, k, k_mst, k_orient, sign_repair, seed) -> _Oriented:
+    """The rest of the public functions' validation on ``as_points`` output, then :func:`_initial_normals`."""
     check_spans_plane(pts)
     _check_sizes(k=k, k_mst=k_mst, k_orient=k_orient)
-    res = _initial_normals(pts, k=k, k_mst=k_mst, k_orient=k_orient, sign_repair=sign_repair, seed=seed,
-                           rays=as_view_rays(viewpoint, pts))
-    return (res.normals, res.info) if return_info else res.normals
+    return _initial_normals(pts, k=k, k_mst=k_mst, k_orient=k_orient, sign_repair=sign_repair, seed=seed,
+                            rays=as_view_rays(viewpoint, pts))
 
 
 def _check_sizes(**sizes) -> None:
@@ -494,7 +500,7 @@ def _initial_normals(pts: np.ndarray, *, k: int | None = None, k_mst: int | None
             out_rays = None
             if rays is not None:
                 out_rays = rays
-                normals *= np.where(np.einsum("ij,ij->i", normals, rays) < 0, -1.0, 1.0)[:, None]
+                normals = face(normals, rays)
             elif sub.rays is not None:
                 out_rays = np.zeros((len(pts), 3))
                 out_rays[~iso] = sub.rays
@@ -527,8 +533,7 @@ def _initial_normals(pts: np.ndarray, *, k: int | None = None, k_mst: int | None
 
     if rays is not None:
         # a sensor saw every point: each normal faces its own sensor (Open3D's towards-camera rule, per point)
-        out = normals[inverse]
-        out *= np.where(np.einsum("ij,ij->i", out, rays) < 0, -1.0, 1.0)[:, None]
+        out = face(normals[inverse], rays)
         info = InitInfo(k, k_mst, stat, n, int(n_comp), 0, 0, orientation="viewpoint")
         return _Oriented(out, info, rays, np.zeros(len(pts), dtype=bool))
 
@@ -550,7 +555,7 @@ def _initial_normals(pts: np.ndarray, *, k: int | None = None, k_mst: int | None
             flipped += 1
         guide[sel] = g
     # the fine normals take the signs of the oriented (smoother) guide normals
-    normals *= np.where(np.einsum("ij,ij->i", normals, guide) < 0, -1.0, 1.0)[:, None]
+    normals = face(normals, guide)
     repaired = 0
     if sign_repair and stat <= _REPAIR_MAX_NOISE:
         before = normals.copy()
@@ -562,40 +567,30 @@ def _initial_normals(pts: np.ndarray, *, k: int | None = None, k_mst: int | None
         repaired = int(np.count_nonzero(np.einsum("ij,ij->i", normals, before) < 0))
     open_pts = ~closed[label]
     orientation = "outward"
-    faced = np.zeros(n, dtype=bool)
     guess = np.zeros(n, dtype=bool)
+    out_rays = None
     origin = -centre / scale  # the file's origin, in the normalised frame
     # a cloud stored in its camera's frame: every point faces the origin, closed or not (a closed object
     # seen from outside is not one-sided, so it never passes)
     ok, stats = origin_is_sensor(uq, normals, area, label, origin=origin)
     if ok:
-        faced[:] = True
+        # per point: a sensor saw it (at grazing incidence too, where a PCA normal tilted past the ray is a
+        # few degrees off when flipped to face it, not 180)
+        normals = face(normals, origin - uq)
+        orientation = "origin"
+        out_rays = -pts / np.maximum(np.linalg.norm(pts, axis=1), np.finfo(float).tiny)[:, None]
     elif open_pts.any():
         # no sensor: each open component keeps the MST's consistent orientation, turned outward: a guess
-        guess[np.flatnonzero(open_pts)] = True
+        guess = open_pts
         orientation = "guess"
-        import warnings
-
         warnings.warn(
             f"{int(guess[inverse].sum())} of {len(pts)} points lie on open surfaces (scans, scenes) and no "
             f"viewpoint was given; the origin does not pass as their sensor (seen away from grazing "
             f"{stats['not_grazing']:.2f}, one-sided {stats['one_sided']:.2f}, field of view "
             f"{stats['half_angle_95']:.0f} deg, {stats['distance']:.1f} diagonals away): their global sign is a "
             "guess. Pass viewpoint= (the sensor position, one per point, or 'up' for airborne scans)",
-            OrientationWarning, stacklevel=3)
-    if faced.any():
-        # each normal faces the origin, per point: a sensor saw it (at grazing incidence too, where a PCA
-        # normal tilted past the ray is a few degrees off when flipped to face it, not 180)
-        toward = origin - uq[faced]
-        normals[faced] *= np.where(np.einsum("ij,ij->i", normals[faced], toward) < 0, -1.0, 1.0)[:, None]
-        orientation = "origin"
+            OrientationWarning, stacklevel=4)  # the caller of estimate_initial_normals / initial_normals
     out = normals[inverse]
-    out_rays = None
-    if faced.any():
-        out_rays = np.zeros((len(pts), 3))
-        rows_f = faced[inverse]
-        toward = -pts[rows_f]
-        out_rays[rows_f] = toward / np.maximum(np.linalg.norm(toward, axis=1), np.finfo(float).tiny)[:, None]
     info = InitInfo(k, k_mst, stat, n, int(n_comp), flipped, repaired, orientation=orientation,
                     open_points=int(open_pts[inverse].sum()))
     return _Oriented(out, info, out_rays, guess[inverse])
@@ -623,13 +618,7 @@ def initial_normals(pcd, *, viewpoint=None, k: int | None = None, k_mst: int | N
     pcd : open3d.geometry.PointCloud, open3d.t.geometry.PointCloud or ndarray (N, 3)
         Input cloud; not modified.
     viewpoint : None, "up", Direction, array_like (3,) or (N, 3), optional
-        Where the sensor was (:mod:`ocmg_o3d.viewpoint`): a position, one
-        per point, or a far direction (``"up"`` for airborne scans). Every
-        normal then faces its sensor, and no MST runs. Default: closed
-        components point outward; open surfaces face the origin when it
-        passes as their sensor (:func:`ocmg_o3d.viewpoint.origin_is_sensor`),
-        otherwise their global sign is a guess and an
-        :class:`~ocmg_o3d.OrientationWarning` says so.
+        Where the sensor was; see :func:`estimate_initial_normals`.
     k : int, optional
         PCA neighbourhood size; default chosen from the data.
     k_mst : int, optional
@@ -657,9 +646,6 @@ def initial_normals(pcd, *, viewpoint=None, k: int | None = None, k_mst: int | N
     """
     from ._o3d import cloud_points, with_normals
 
-    pts = cloud_points(pcd, min_points=3)
-    check_spans_plane(pts)
-    _check_sizes(k=k, k_mst=k_mst, k_orient=k_orient)
-    res = _initial_normals(pts, k=k, k_mst=k_mst, k_orient=k_orient, sign_repair=sign_repair, seed=seed,
-                           rays=as_view_rays(viewpoint, pts))
+    res = _validated_initial(cloud_points(pcd, min_points=3), viewpoint=viewpoint, k=k, k_mst=k_mst,
+                             k_orient=k_orient, sign_repair=sign_repair, seed=seed)
     return with_normals(pcd, res.normals)

@@ -7,6 +7,7 @@ from pathlib import Path
 import numpy as np
 
 from ._validation import as_normals, as_points, as_view_rays, check_spans_plane
+from .viewpoint import face
 
 __all__ = ["refine_normals", "refine_normals_array", "select_queries", "MODES", "NoModelError"]
 
@@ -178,12 +179,15 @@ def refine_normals_array(points, *, viewpoint=None, init=None, model=None, mode:
     _check_options(mode=mode, batch_size=batch_size, flip_margin=flip_margin, max_tile_points=max_tile_points,
                    precision=precision)
     pts = as_points(points, min_points=3)
+    return _refine_array(pts, *_validated(pts, init, viewpoint), model=model, mode=mode, batch_size=int(batch_size),
+                         seed=seed, flip_margin=float(flip_margin), max_tile_points=max_tile_points,
+                         precision=precision, progress=progress)
+
+
+def _validated(pts: np.ndarray, init, viewpoint) -> tuple:
+    """The public functions' checks after ``as_points``: ``(init (N, 3) unit or None, rays or None)``."""
     check_spans_plane(pts)
-    if init is not None:
-        init = as_normals(init, len(pts), name="init")
-    return _refine_array(pts, init, model=model, mode=mode, batch_size=int(batch_size), seed=seed,
-                         flip_margin=float(flip_margin), max_tile_points=max_tile_points, precision=precision,
-                         progress=progress, rays=as_view_rays(viewpoint, pts))
+    return (None if init is None else as_normals(init, len(pts), name="init")), as_view_rays(viewpoint, pts)
 
 
 def _check_options(*, mode, batch_size, flip_margin, max_tile_points, precision) -> None:
@@ -199,9 +203,9 @@ def _check_options(*, mode, batch_size, flip_margin, max_tile_points, precision)
         raise ValueError(f"precision must be one of {PRECISIONS}; got {precision!r}")
 
 
-def _refine_array(pts: np.ndarray, init: np.ndarray | None, *, model, mode: str, batch_size: int, seed: int,
-                  flip_margin: float, max_tile_points: int | None, precision: str, progress: bool,
-                  rays: np.ndarray | None = None):
+def _refine_array(pts: np.ndarray, init: np.ndarray | None, rays: np.ndarray | None, *, model, mode: str,
+                  batch_size: int, seed: int, flip_margin: float, max_tile_points: int | None, precision: str,
+                  progress: bool):
     """:func:`refine_normals_array` on validated input: ``pts`` finite ``(N, 3) float64`` spanning a plane,
     ``init`` None or unit ``(N, 3) float64``, ``rays`` None or unit directions toward each point's sensor,
     options checked."""
@@ -249,7 +253,7 @@ def _refine_cloud(pts, init, net, mode, batch_size, seed, flip_margin, progress,
                             rays=None if rays is None else rays[keep])
         res = fill_isolated(pts, keep, *res)
         if rays is not None and not parts:
-            res[0][iso] *= np.where(np.einsum("ij,ij->i", res[0][iso], rays[iso]) < 0, -1.0, 1.0)[:, None]
+            res[0][iso] = face(res[0][iso], rays[iso])
         res[-1][iso] = 0.0
         return res
     guess = None
@@ -367,11 +371,11 @@ GUESS_CONFIDENCE = 0.5
 def _apply_sensor(normals: np.ndarray, conf: np.ndarray, rays: np.ndarray | None, guess: np.ndarray | None):
     """Sensor rules on refined normals: faced points (non-zero ``rays``) face their sensor, their confidence
     from how far from grazing they are; points whose global sign is a guess get confidence <= 0.5."""
-    if rays is not None:
-        cos = np.einsum("ij,ij->i", normals, rays)
+    if rays is not None:  # rows of zeros (no sensor decided that point) leave it as it is
+        normals = face(normals, rays)
         faced = np.linalg.norm(rays, axis=1) > 0
-        normals = normals * np.where(faced & (cos < 0), -1.0, 1.0)[:, None]
-        conf = np.where(faced, np.clip(np.abs(cos) / np.sin(np.radians(GRAZING_DEG)), 0.0, 1.0), conf)
+        cos = np.abs(np.einsum("ij,ij->i", normals, rays))
+        conf = np.where(faced, np.clip(cos / np.sin(np.radians(GRAZING_DEG)), 0.0, 1.0), conf)
     if guess is not None and guess.any():
         conf = np.where(guess, np.minimum(conf, GUESS_CONFIDENCE), conf)
     return normals, conf
@@ -411,17 +415,14 @@ def refine_normals(pcd, *, viewpoint=None, init=None, model=None, mode: str = "f
     _check_options(mode=mode, batch_size=batch_size, flip_margin=FLIP_MARGIN, max_tile_points=max_tile_points,
                    precision=precision)
     pts = cloud_points(pcd, min_points=3)
-    check_spans_plane(pts)
     if isinstance(init, str):
         if init != "cloud":
             raise ValueError(f"init must be an array, 'cloud' or None; got {init!r}")
         init = cloud_normals(pcd)
         if init is None:
             raise ValueError("init='cloud' but pcd has no normals")
-    if init is not None:
-        init = as_normals(init, len(pts), name="init")
-    normals, conf = _refine_array(pts, init, model=model, mode=mode, batch_size=int(batch_size), seed=seed,
-                                  flip_margin=FLIP_MARGIN, max_tile_points=max_tile_points, precision=precision,
-                                  progress=progress, rays=as_view_rays(viewpoint, pts))
+    normals, conf = _refine_array(pts, *_validated(pts, init, viewpoint), model=model, mode=mode,
+                                  batch_size=int(batch_size), seed=seed, flip_margin=FLIP_MARGIN,
+                                  max_tile_points=max_tile_points, precision=precision, progress=progress)
     out = with_normals(pcd, normals)
     return (out, conf) if return_confidence else out

@@ -20,7 +20,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-__all__ = ["Direction", "OrientationWarning", "origin_is_sensor", "read_viewpoint"]
+__all__ = ["Direction", "OrientationWarning", "face", "origin_is_sensor", "read_viewpoint"]
 
 
 @dataclass(frozen=True)
@@ -34,6 +34,11 @@ class Direction:
         if v.shape != (3,) or not np.isfinite(v).all() or np.linalg.norm(v) == 0:
             raise ValueError(f"Direction needs a finite, non-zero 3-vector; got {self.vector!r}")
         object.__setattr__(self, "vector", tuple(float(x) for x in v))
+
+
+def face(normals: np.ndarray, toward: np.ndarray) -> np.ndarray:
+    """``normals (N, 3)`` with each row flipped where it points away from ``toward (N, 3)`` (``n . t < 0``)."""
+    return normals * np.where(np.einsum("ij,ij->i", normals, toward) < 0, -1.0, 1.0)[:, None]
 
 
 class OrientationWarning(UserWarning):
@@ -108,57 +113,27 @@ def origin_is_sensor(points: np.ndarray, normals: np.ndarray, area: np.ndarray, 
                 "not_grazing": not_grazing}
 
 
-#: the VIEWPOINT line PCL and Open3D write when they know no sensor (position 0, identity rotation)
-DEFAULT_PCD_VIEWPOINT = (0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0)
-
-
 def read_viewpoint(path, *, default_is_sensor: bool = False) -> np.ndarray | None:
     """The sensor position a file records, ``(3,) float64``, or ``None``.
 
-    Reads the ``VIEWPOINT tx ty tz qw qx qy qz`` line of a PCD header (Open3D's reader drops it); the
-    position is ``(tx, ty, tz)`` (the rotation does not move the sensor). The default line
-    ``0 0 0 1 0 0 0`` is what PCL and Open3D write when they know no sensor (Open3D writes it into
-    every PCD), so it is not taken as one unless ``default_is_sensor``: such a cloud is oriented by the
-    rules for clouds without a viewpoint (which take the origin as the sensor when it passes as one).
-    Other formats: ``None``.
+    Reads the ``VIEWPOINT tx ty tz qw qx qy qz`` line of a PCD header (Open3D's reader drops it;
+    :func:`ocmg_o3d.cloud_io.pcd_layout`); the position is ``(tx, ty, tz)`` (the rotation does not move
+    the sensor). The default line ``0 0 0 1 0 0 0`` is what PCL and Open3D write when they know no
+    sensor (Open3D writes it into every PCD), so it is not taken as one unless ``default_is_sensor``:
+    such a cloud is oriented by the rules for clouds without a viewpoint (which take the origin as the
+    sensor when it passes as one). Other formats, or no VIEWPOINT line: ``None``.
 
     Raises
     ------
     ValueError
         A malformed VIEWPOINT line.
     """
-    from pathlib import Path
+    from .cloud_io import DEFAULT_PCD_VIEWPOINT, pcd_layout
 
-    p = Path(path)
-    if p.suffix.lower() != ".pcd" or not p.is_file():
+    layout = pcd_layout(path)
+    if layout is None or layout["viewpoint"] is None:
         return None
-    vp = pcd_header(p).get("VIEWPOINT")
-    if vp is None:
-        return None
-    try:
-        vals = np.asarray([float(x) for x in vp.split()], dtype=np.float64)
-    except ValueError:
-        vals = np.zeros(0)
-    if vals.shape != (7,) or not np.isfinite(vals).all():
-        raise ValueError(f"{p}: malformed PCD VIEWPOINT line {vp!r} (need tx ty tz qw qx qy qz)")
+    vals = np.asarray(layout["viewpoint"], dtype=np.float64)
     if not default_is_sensor and np.allclose(vals, DEFAULT_PCD_VIEWPOINT):
         return None
     return vals[:3]
-
-
-def pcd_header(path) -> dict:
-    """The text header of a PCD file as ``{KEY: rest of the line}`` (up to and including ``DATA``)."""
-    out = {}
-    with open(path, "rb") as f:
-        for _ in range(64):
-            line = f.readline()
-            if not line:
-                break
-            text = line.decode("ascii", errors="replace").strip()
-            if not text or text.startswith("#"):
-                continue
-            key, _, rest = text.partition(" ")
-            out[key.upper()] = rest.strip()
-            if key.upper() == "DATA":
-                break
-    return out

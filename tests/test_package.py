@@ -1,6 +1,5 @@
 """The package as a user installs it: public surface, lazy imports, declared dependencies, every command."""
 import ast
-import importlib
 import importlib.metadata as md
 import pkgutil
 import re
@@ -85,14 +84,18 @@ def _norm(dist: str) -> str:
     return re.sub(r"[-_.]+", "-", dist).lower()
 
 
-def _declared():
-    """Distributions ocmg-o3d declares, from its installed metadata: {extra or '': {names}}."""
+def _requirements():
+    """ocmg-o3d's requirement strings from its installed metadata (skips when it is not installed)."""
     try:
-        reqs = md.requires("ocmg-o3d") or []
+        return md.requires("ocmg-o3d") or []
     except md.PackageNotFoundError:
         pytest.skip("ocmg-o3d is not installed (pip install -e .); its declared dependencies cannot be read")
+
+
+def _declared():
+    """Distributions ocmg-o3d declares, from its installed metadata: {extra or '': {names}}."""
     out = {}
-    for r in reqs:
+    for r in _requirements():
         name = _norm(re.match(r"[A-Za-z0-9_.\-]+", r).group(0))
         m = re.search(r"extra\s*==\s*['\"]([^'\"]+)['\"]", r)
         out.setdefault(m.group(1) if m else "", set()).add(name)
@@ -129,7 +132,8 @@ def test_test_imports_are_declared_in_the_test_extra():
 
 
 def test_every_declared_dependency_has_a_lower_bound():
-    reqs = md.requires("ocmg-o3d") if importlib.util.find_spec("ocmg_o3d") else []
+    reqs = _requirements()
+    assert reqs, "ocmg-o3d declares no dependencies"
     unbounded = [r for r in reqs if not re.search(r">=|==|~=", r.split(";")[0])]
     assert not unbounded, f"dependencies without a lower bound: {unbounded}"
 

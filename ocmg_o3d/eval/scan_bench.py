@@ -50,27 +50,19 @@ def _estimate(name: str, points: np.ndarray, sensors: np.ndarray, seed: int, mod
     """Normals of one estimator; ``sensors`` (N, 3) is used only by the ``-vp`` and ``o3d-cam`` rows."""
     from ..initializer import estimate_initial_normals
     from ..refine import refine_normals_array
+    from ..viewpoint import face
+    from .bench import _o3d_pca_mst
 
     single = bool(np.allclose(sensors, sensors[0]))
     vp = sensors[0] if single else sensors
     if name == "o3d-mst" or name.startswith("o3d-k"):
-        k = 30 if name == "o3d-mst" else int(name[5:])
-        pc = _o3d_pca(points, k)
-        diag = float(np.linalg.norm(np.ptp(points, axis=0)))
-        jit = points + np.random.default_rng(seed).normal(scale=1e-6 * diag, size=points.shape)
-        import open3d as o3d
-
-        pj = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(jit))
-        pj.normals = pc.normals
-        pj.orient_normals_consistent_tangent_plane(10)
-        return np.asarray(pj.normals, dtype=np.float64).copy()
+        return _o3d_pca_mst(points, 30 if name == "o3d-mst" else int(name[5:]), 10, seed)
     if name == "o3d-cam":
         pc = _o3d_pca(points, 30)
         if single:
             pc.orient_normals_towards_camera_location(vp)
             return np.asarray(pc.normals, dtype=np.float64).copy()
-        n = np.asarray(pc.normals, dtype=np.float64).copy()
-        return n * np.where(np.einsum("ij,ij->i", n, sensors - points) < 0, -1.0, 1.0)[:, None]
+        return face(np.asarray(pc.normals, dtype=np.float64), sensors - points)
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")  # OrientationWarning: the benchmark measures the guess instead
         if name == "init":
