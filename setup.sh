@@ -1,6 +1,6 @@
 #!/usr/bin/env bash
 # Set up ocmg_o3d on a fresh Debian/Ubuntu machine: system libraries Open3D
-# needs, the CPU build of torch (pinned), then the package with its test and las extras,
+# needs, the CPU build of torch (pinned), then the package with its test, las, dask and e57 extras,
 # into the active interpreter (an activated venv, or the system's python3; PYTHON=... overrides).
 # Idempotent: installs only what is missing.
 set -euo pipefail
@@ -38,5 +38,5 @@ if ! "$PY" -c "import torch, sys; sys.exit(0 if torch.__version__.startswith('2.
   fi
 fi
 
-"$PY" -m pip install -q --disable-pip-version-check --root-user-action=ignore -e ".[test,las]"
+"$PY" -m pip install -q --disable-pip-version-check --root-user-action=ignore -e ".[test,las,dask,e57]"
 "$PY" -c "import ocmg_o3d, open3d, torch; print('setup: ok, open3d', open3d.__version__, 'torch', torch.__version__)"

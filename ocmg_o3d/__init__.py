@@ -11,6 +11,8 @@ Public surface::
     reconstruct(pcd, *, depth=8, backend="open3d", trim=0.0)            # Poisson surface
     denoise(pcd, *, normals=None, iterations=15, k=15)                  # normal-guided denoising
     read_cloud(path), write_cloud(path, pcd)                            # ply pcd npz xyz xyzn las laz
+    refine_tiles(inputs, out_dir, *, scheduler=None, n_workers=2, ...)  # tiled clouds on Dask, out of core
+    split_cloud(path, out_dir, *, tile_points=250_000)                  #   (ocmg-o3d[dask])
     metrics, protocol, shapes, pcpnet                                   # benchmark building blocks
 
 Importing the package does no work and does not import Open3D or torch.
@@ -19,6 +21,7 @@ Importing the package does no work and does not import Open3D or torch.
 from .eval import metrics, pcpnet, protocol, shapes
 from .initializer import InitInfo, estimate_initial_normals, initial_normals
 from .cloud_io import read_cloud, write_cloud
+from .distributed import TileResult, TilesReport, refine_tiles, split_cloud
 from .apps.denoising import denoise
 from .apps.reconstruction import reconstruct
 from .refine import NoModelError, refine_normals, refine_normals_array
@@ -40,6 +43,10 @@ __all__ = [
     "denoise",
     "read_cloud",
     "write_cloud",
+    "refine_tiles",
+    "split_cloud",
+    "TilesReport",
+    "TileResult",
     "metrics",
     "protocol",
     "shapes",

@@ -1,4 +1,4 @@
-"""Command line: ``ocmg-o3d {demo,init,refine,reconstruct,denoise,bench,bench-scans,train,ship-model,gallery}``.
+"""Command line: ``ocmg-o3d {demo,init,refine,refine-tiles,reconstruct,denoise,bench,bench-scans,train,ship-model,gallery}``.
 
 Exit codes: 0 success, 1 failure while running, 2 bad arguments or input.
 Errors go to stderr as one line.
@@ -56,7 +56,7 @@ def _scan_input(a):
     ``--viewpoint``, else ``--sensor-fields``, else the file (PCD VIEWPOINT)."""
     import open3d as o3d
 
-    from .cloud_io import invalid_rows, pcd_layout, read_cloud
+    from .cloud_io import SENSOR_ATTRIBUTE, invalid_rows, pcd_layout, read_cloud
 
     full = read_cloud(a.input, invalid="error" if a.invalid == "error" else "keep")
     bad = invalid_rows(full)
@@ -80,6 +80,9 @@ def _scan_input(a):
             raise ValueError(f"--sensor-fields {a.sensor_fields} give {vp.shape[1]} columns; need 3 "
                              "(three scalar fields, or one field of three)")
         source = f"--sensor-fields {a.sensor_fields}"
+    elif a.viewpoint is None and SENSOR_ATTRIBUTE in valid.point:  # E57 scan poses
+        vp = valid.point[SENSOR_ATTRIBUTE].numpy().astype(np.float64)
+        source = f"the file's scan poses ({len(np.unique(vp, axis=0))} scanner positions)"
     print(f"viewpoint: {source}" + ("" if vp is not None else
                                     " (closed surfaces outward; a cloud in its camera's frame faces the origin "
                                     "if that passes as the sensor, else open surfaces' global sign is a guess)"))
@@ -155,15 +158,53 @@ def _viewpoint_option(a):
     if v is None:
         vp = None if getattr(a, "sensor_fields", "") else read_viewpoint(a.input)
         return vp, "none" if vp is None else f"the file's VIEWPOINT {vp.tolist()}"
-    if v.lower() in ("none", "up"):
-        return (None, "none") if v.lower() == "none" else ("up", "--viewpoint up")
+    vp = _parse_viewpoint(v)
+    return vp, "none" if vp is None else ("--viewpoint up" if isinstance(vp, str) else "--viewpoint")
+
+
+def _parse_viewpoint(v: str | None):
+    """``--viewpoint``: ``None`` (absent or 'none'), ``"up"`` or a point ``(3,) float64``."""
+    if v is None or v.lower() == "none":
+        return None
+    if v.lower() == "up":
+        return "up"
     try:
         vp = np.array([float(x) for x in v.split(",")], dtype=np.float64)
     except ValueError:
         vp = np.zeros(0)
     if vp.shape != (3,):
         raise ValueError(f"--viewpoint must be x,y,z, 'up' or 'none'; got {v!r}")
-    return vp, "--viewpoint"
+    return vp
+
+
+def _refine_tiles(a) -> int:
+    import warnings
+
+    from .distributed import refine_tiles
+    from .viewpoint import OrientationWarning
+
+    if a.scheduler and a.local is not None:
+        raise ValueError("give --scheduler or --local, not both")
+    vp = _parse_viewpoint(a.viewpoint)
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always", OrientationWarning)
+        rep = refine_tiles(a.input, a.output, scheduler=a.scheduler or None,
+                           n_workers=2 if a.local is None else a.local, threads_per_worker=a.threads_per_worker,
+                           method=a.method, viewpoint=vp,
+                           airborne={"auto": None, "yes": True, "no": False}[a.airborne],
+                           sensor_fields=tuple(a.sensor_fields.split(",")) if a.sensor_fields else None,
+                           invalid=a.invalid, model=a.model, mode=a.mode, seed=a.seed, tile_points=a.tile_points,
+                           save_confidence=a.save_confidence, keep_work=a.keep_work, progress=True)
+    for w in caught:
+        print(f"warning: {w.message}", file=sys.stderr)
+    counts = {s: sum(t.status == s for t in rep.tiles) for s in ("written", "skipped", "failed")}
+    print(f"{len(rep.tiles)} tiles: {counts['written']} written, {counts['skipped']} up to date, "
+          f"{counts['failed']} failed; {rep.edges} tile pairs stitched, {rep.flipped} tiles flipped; "
+          f"{rep.seconds:.1f} s; peak RSS client {rep.client_peak_rss_gb:.2f} GB, workers "
+          f"{max(rep.worker_peak_rss_gb.values(), default=0):.2f} GB; report: {Path(a.output) / 'report.json'}")
+    for t in rep.failed:
+        print(f"failed: {t.name}: {t.error}", file=sys.stderr)
+    return 1 if rep.failed else 0
 
 
 def _reconstruct(a) -> int:
@@ -365,6 +406,30 @@ def _parser() -> argparse.ArgumentParser:
                    help="also store the per-point orientation confidence as attribute ocmg_confidence")
     scan_options(r)
     r.set_defaults(func=_refine)
+    rt = sub.add_parser("refine-tiles", help="orient a folder of tiles (or one large file, split) on Dask "
+                                             "workers, out of core, signs stitched across tiles")
+    rt.add_argument("input", help="folder, glob pattern or one file (split into --tile-points tiles)")
+    rt.add_argument("output", help="folder for the oriented tiles (same names and formats) and report.json")
+    rt.add_argument("--scheduler", default="", help="address of a running dask scheduler (tcp://host:8786)")
+    rt.add_argument("--local", type=int, default=None, metavar="N",
+                    help="a LocalCluster of N worker processes (default 2 without --scheduler)")
+    rt.add_argument("--threads-per-worker", type=int, default=1)
+    rt.add_argument("--method", default="refine", choices=["refine", "init"])
+    rt.add_argument("--viewpoint", default=None, help="sensor x,y,z or 'up' for every tile; default: each tile's "
+                                                      "own (PCD VIEWPOINT, --sensor-fields), else see --airborne")
+    rt.add_argument("--airborne", default="auto", choices=["auto", "yes", "no"],
+                    help="orient tiles without a sensor upward: yes, no, or auto (LAS/LAZ headers that name "
+                         "airborne scanning)")
+    rt.add_argument("--sensor-fields", default="", help="per-point sensor position attributes (sx,sy,sz)")
+    rt.add_argument("--invalid", default="error", choices=["error", "keep"],
+                    help="tiles with NaN points: report them as failed, or keep the rows with NaN normals")
+    rt.add_argument("--mode", default="fast", choices=["fast", "balanced", "accurate"])
+    rt.add_argument("--model", default=None, help="weights file (default: the shipped model)")
+    rt.add_argument("--seed", type=int, default=0)
+    rt.add_argument("--tile-points", type=int, default=250_000, help="split size for one large input file")
+    rt.add_argument("--save-confidence", action="store_true")
+    rt.add_argument("--keep-work", action="store_true", help="keep per-tile work files after a complete run")
+    rt.set_defaults(func=_refine_tiles)
     rc = sub.add_parser("reconstruct", help="Poisson surface of a cloud (normals from ocmg by default)")
     rc.add_argument("input")
     rc.add_argument("output", help="mesh file (.ply, .obj, .off, .stl, ...)")

@@ -15,6 +15,10 @@ not touch. Formats, chosen by extension:
 ``.las``  through laspy (``pip install ocmg-o3d[las]``); LAS scale/offset
 ``.laz``  kept; colours, intensity, classification and normals (extra
           dimensions ``normal_x/y/z``) carried over
+``.e57``  read only, through pye57 (``pip install ocmg-o3d[e57]``): every scan,
+          in the file's global frame (poses applied), intensity and colours;
+          each point's scanner position (its scan's pose) as attribute
+          ``sensor_position`` (:data:`SENSOR_ATTRIBUTE`), and ``scan_index``
 ========  =====================================================================
 
 Open3D itself answers a missing file or an unknown extension with an
@@ -36,14 +40,17 @@ from pathlib import Path
 
 import numpy as np
 
-__all__ = ["read_cloud", "write_cloud", "pcd_layout", "pcd_header", "invalid_rows", "FORMATS", "INVALID",
-           "DEFAULT_PCD_VIEWPOINT"]
+__all__ = ["read_cloud", "write_cloud", "write_las_like", "pcd_layout", "pcd_header", "invalid_rows", "FORMATS", "INVALID",
+           "DEFAULT_PCD_VIEWPOINT", "SENSOR_ATTRIBUTE"]
 
 #: What :func:`read_cloud` does with NaN / Inf points (organized depth frames' missing pixels).
 INVALID = ("keep", "drop", "error")
 
 #: Extensions :func:`read_cloud` and :func:`write_cloud` accept.
-FORMATS = (".ply", ".pcd", ".npz", ".xyz", ".xyzn", ".las", ".laz")
+FORMATS = (".ply", ".pcd", ".npz", ".xyz", ".xyzn", ".las", ".laz", ".e57")
+
+#: Per-point attribute holding the position of the scanner that saw each point (E57 scan poses).
+SENSOR_ATTRIBUTE = "sensor_position"
 
 _LAS_ATTRS = ("intensity", "classification", "return_number", "number_of_returns", "gps_time",
               "user_data", "point_source_id")
@@ -190,6 +197,8 @@ def _read(src: Path, ext: str):
         if a.shape[1] < cols:
             raise ValueError(f"{src}: {ext} needs {cols} numbers per line; found {a.shape[1]}")
         return _tensor_cloud(a[:, :3], {"normals": a[:, 3:6]} if cols == 6 else {})
+    if ext == ".e57":
+        return _read_e57(src)
     if ext in (".las", ".laz"):
         laspy = _laspy()
         las = laspy.read(str(src))
@@ -202,15 +211,182 @@ def _read(src: Path, ext: str):
             attrs["colors"] = np.stack([las.red, las.green, las.blue], axis=1).astype(np.float64) / 65535.0
         if {"normal_x", "normal_y", "normal_z"} <= names:
             attrs["normals"] = np.stack([las.normal_x, las.normal_y, las.normal_z], axis=1).astype(np.float64)
-        for k in _LAS_ATTRS:
+        extra = [k for k in las.point_format.extra_dimension_names if not k.startswith("normal_")]
+        for k in list(_LAS_ATTRS) + extra:
             if k in names:
                 v = np.asarray(las[k])
-                attrs[k] = v.astype(np.float64 if v.dtype.kind == "f" else np.int32)
+                if v.ndim == 1:
+                    attrs[k] = v.astype(np.float64 if v.dtype.kind == "f" else
+                                        np.int64 if v.dtype.itemsize >= 4 and k in extra else np.int32)
         return _tensor_cloud(pos, attrs)
+    if ext == ".pcd":
+        own = _read_pcd(src)
+        if own is not None:
+            return own
     pcd = o3d.t.io.read_point_cloud(str(src))
     if "positions" not in pcd.point or len(pcd.point.positions) == 0:
         raise ValueError(f"{src}: no points read (empty or broken file)")
+    return _regrouped(pcd)
+
+
+def _regrouped(pcd):
+    """Multi-column attributes back together: Open3D writes an ``(N, 3)`` attribute ``key`` to PLY as
+    ``key_0``, ``key_1``, ``key_2`` and reads those back as three."""
+    import open3d as o3d
+
+    keys = set(pcd.point)
+    for k in sorted(keys):
+        base, _, idx = k.rpartition("_")
+        if not base or idx != "0" or base in keys:
+            continue
+        group = []
+        while f"{base}_{len(group)}" in keys:
+            group.append(f"{base}_{len(group)}")
+        if len(group) < 2:
+            continue
+        cols = [pcd.point[c].numpy().reshape(-1, 1) for c in group]
+        for c in group:
+            del pcd.point[c]
+            keys.discard(c)
+        pcd.point[base] = o3d.core.Tensor(np.ascontiguousarray(np.concatenate(cols, axis=1)))
     return pcd
+
+
+def write_las_like(src, dst, columns: dict) -> Path:
+    """Copy the LAS/LAZ file ``src`` to ``dst`` with every point record, header, VLR (the CRS) and
+    dimension it has, plus ``columns`` (``{name: (N,) or (N, 3) array}``; ``(N, 3)`` becomes
+    ``name_x/y/z``, ``normals`` becomes ``normal_x/y/z``) as float64 extra dimensions (replaced when
+    present). What :func:`write_cloud` cannot do: it writes a fresh header and the point fields it reads.
+    """
+    laspy = _laspy()
+    las = laspy.read(str(src))
+    have = set(las.point_format.dimension_names)
+    for name, v in columns.items():
+        v = np.asarray(v, dtype=np.float64)
+        stem = "normal" if name == "normals" else name
+        cols = {stem: v} if v.ndim == 1 else {f"{stem}_{a}": v[:, i] for i, a in enumerate("xyz")}
+        new = [laspy.ExtraBytesParams(name=k, type=np.float64) for k in cols if k not in have]
+        if new:
+            las.add_extra_dims(new)
+        for k, col in cols.items():
+            las[k] = col
+    out = Path(dst)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    las.write(str(out))
+    return out
+
+
+def _read_e57(src: Path):
+    """All scans of an E57 file in its global frame, with each point's scanner position."""
+    try:
+        import pye57
+    except ImportError as exc:
+        raise ImportError("E57 files need pye57: pip install 'ocmg-o3d[e57]'") from exc
+    try:
+        e57 = pye57.E57(str(src))
+    except Exception as exc:  # libE57's own exception types
+        raise ValueError(f"{src}: not a readable E57 file ({type(exc).__name__}: {exc})") from exc
+    pos, sensor, scan, inten, cols = [], [], [], [], []
+    for i in range(e57.scan_count):
+        header = e57.get_header(i)
+        fields = set(header.point_fields)
+        if not {"cartesianX", "cartesianY", "cartesianZ"} <= fields:
+            raise ValueError(f"{src}: scan {i} has no cartesian coordinates (fields {sorted(fields)}); "
+                             "spherical-only E57 scans are not read")
+        d = e57.read_scan(i, intensity="intensity" in fields, colors={"colorRed", "colorGreen", "colorBlue"}
+                          <= fields, ignore_missing_fields=True, transform=True)
+        p = np.stack([d["cartesianX"], d["cartesianY"], d["cartesianZ"]], axis=1).astype(np.float64)
+        if "cartesianInvalidState" in d:
+            p[np.asarray(d["cartesianInvalidState"]) != 0] = np.nan
+        pos.append(p)
+        t = np.asarray(header.translation, dtype=np.float64) if header.has_pose() else np.zeros(3)
+        sensor.append(np.broadcast_to(t, p.shape))
+        scan.append(np.full(len(p), i, dtype=np.int32))
+        inten.append(np.asarray(d["intensity"], dtype=np.float32) if "intensity" in d else None)
+        cols.append(np.stack([d["colorRed"], d["colorGreen"], d["colorBlue"]], axis=1).astype(np.float32) / 255.0
+                    if "colorRed" in d else None)
+    if not pos or sum(len(p) for p in pos) == 0:
+        raise ValueError(f"{src}: no points read (no scans or empty scans)")
+    attrs = {SENSOR_ATTRIBUTE: np.concatenate(sensor), "scan_index": np.concatenate(scan)}
+    if all(x is not None for x in inten):
+        attrs["intensity"] = np.concatenate(inten)
+    if all(x is not None for x in cols):
+        attrs["colors"] = np.concatenate(cols)
+    return _tensor_cloud(np.concatenate(pos), attrs)
+
+
+def _read_pcd(src: Path):
+    """A binary or ASCII PCD read with numpy (``None`` for ``binary_compressed``: Open3D reads those).
+
+    Open3D's reader misreads fields of mixed sizes (8-byte ``x y z`` with 4-byte normals: measured, the
+    normals come back as garbage), which is what :func:`write_cloud` writes to keep coordinates exact.
+    """
+    h = pcd_header(src)
+    data = h.get("DATA", "").lower()
+    if data not in ("binary", "ascii"):
+        return None
+    try:
+        names = h["FIELDS"].split()
+        sizes = [int(x) for x in h["SIZE"].split()]
+        types = h["TYPE"].split()
+        counts = [int(x) for x in h.get("COUNT", " ".join("1" * len(names))).split()]
+        n = int(h["POINTS"]) if "POINTS" in h else int(h["WIDTH"]) * int(h.get("HEIGHT", "1"))
+        kinds = {"F": "f", "I": "i", "U": "u"}
+        dtype = np.dtype([(nm if c == 1 else nm, ("<" + kinds[t] + str(z)), (c,) if c > 1 else ())
+                          for nm, z, t, c in zip(names, sizes, types, counts)])
+    except (KeyError, ValueError) as exc:
+        raise ValueError(f"{src}: malformed PCD header ({exc})") from exc
+    if len({len(names), len(sizes), len(types), len(counts)}) != 1 or not {"x", "y", "z"} <= set(names):
+        raise ValueError(f"{src}: malformed PCD header (FIELDS / SIZE / TYPE / COUNT disagree or no x y z)")
+    raw = src.read_bytes()
+    start = _pcd_data_offset(raw)
+    if data == "binary":
+        if len(raw) - start < n * dtype.itemsize:
+            raise ValueError(f"{src}: PCD data holds {(len(raw) - start) // max(dtype.itemsize, 1)} of its "
+                             f"{n} points (truncated file)")
+        rec = np.frombuffer(raw, dtype=dtype, count=n, offset=start)
+    else:
+        try:
+            table = np.loadtxt(raw[start:].decode("ascii").splitlines(), dtype=np.float64, ndmin=2)
+        except ValueError as exc:
+            raise ValueError(f"{src}: malformed ASCII PCD data ({exc})") from exc
+        if table.shape != (n, sum(counts)):
+            raise ValueError(f"{src}: ASCII PCD data is {table.shape[0]} x {table.shape[1]}; header says "
+                             f"{n} x {sum(counts)}")
+        rec = np.empty(n, dtype=dtype)
+        col = 0
+        for nm, c in zip(names, counts):
+            rec[nm] = table[:, col:col + c].reshape(rec[nm].shape)
+            col += c
+    if n == 0:
+        raise ValueError(f"{src}: no points read (empty file)")
+    attrs, taken = {}, {"x", "y", "z", "_"}
+    if {"normal_x", "normal_y", "normal_z"} <= set(names):
+        attrs["normals"] = np.stack([rec[c] for c in ("normal_x", "normal_y", "normal_z")], axis=1)
+        taken |= {"normal_x", "normal_y", "normal_z"}
+    for rgb in ("rgb", "rgba"):
+        if rgb in names and rec[rgb].ndim == 1:
+            packed = rec[rgb].copy().view(np.uint32)
+            attrs["colors"] = np.stack([(packed >> 16) & 255, (packed >> 8) & 255, packed & 255],
+                                       axis=1).astype(np.float32) / 255.0
+            taken.add(rgb)
+    for nm in names:
+        if nm not in taken:
+            attrs[nm] = np.asarray(rec[nm])
+    pos = np.stack([rec["x"], rec["y"], rec["z"]], axis=1).astype(np.float64)
+    return _regrouped(_tensor_cloud(pos, attrs))  # multi-column attributes were written as key_0, key_1, ...
+
+
+def _pcd_data_offset(raw: bytes) -> int:
+    """Byte offset just after the ``DATA ...`` header line."""
+    pos = 0
+    while True:
+        end = raw.find(b"\n", pos)
+        if end < 0:
+            raise ValueError("PCD header has no DATA line")
+        if raw[pos:end].strip().upper().startswith(b"DATA"):
+            return end + 1
+        pos = end + 1
 
 
 def _as_tensor(pcd):
@@ -249,6 +425,8 @@ def write_cloud(path, pcd, *, layout: dict | None = None) -> Path:
 
     dst = Path(path)
     ext = _suffix(dst)
+    if ext == ".e57":
+        raise ValueError(f"{dst}: E57 is read, not written, here; write .ply, .pcd, .las or .npz")
     t = _as_tensor(pcd)
     pos = t.point.positions.numpy().astype(np.float64)
     keys = [k for k in t.point if k != "positions"]
@@ -315,12 +493,15 @@ def _write_pcd(dst: Path, t, layout: dict) -> None:
     for key in ["positions"] + sorted(k for k in t.point if k != "positions"):
         a = t.point[key].numpy()
         a = a.reshape(n, -1)
-        if key == "colors" and a.dtype == np.uint8 and a.shape[1] == 3:  # PCL's packed rgb
+        if key == "colors" and a.shape[1] == 3:  # PCL's packed rgb (8 bits a channel, as Open3D writes)
+            if a.dtype != np.uint8:
+                a = (np.clip(np.nan_to_num(a.astype(np.float64)), 0.0, 1.0) * 255.0).round().astype(np.uint8)
             packed = (a[:, 0].astype(np.uint32) << 16) | (a[:, 1].astype(np.uint32) << 8) | a[:, 2]
-            cols.append(packed[:, None]); names.append("rgb"); sizes.append(4); types.append("U")
+            # the packed bits stored as F 4, PCL's and Open3D's convention (Open3D misreads a U field)
+            cols.append(packed.view(np.float32)[:, None]); names.append("rgb"); sizes.append(4); types.append("F")
             continue
-        if key in ("colors", "normals"):  # Open3D's PCD reader corrupts memory on 8-byte normal fields
-            a = a.astype(np.float32)
+        if key == "normals":  # Open3D's PCD reader misreads fields of mixed sizes (measured)
+            a = a.astype(t.point.positions.numpy().dtype)
         if a.dtype.kind not in _PCD_TYPES or a.dtype == np.bool_:
             a = a.astype(np.float32)
         fields = _PCD_NAMES.get(key) or ((key,) if a.shape[1] == 1 else tuple(f"{key}_{i}" for i in range(a.shape[1])))
@@ -330,7 +511,7 @@ def _write_pcd(dst: Path, t, layout: dict) -> None:
     width, height = int(layout.get("width", n)), int(layout.get("height", 1))
     if width * height != n:
         width, height = n, 1
-    vp = " ".join(f"{float(x):g}" for x in (layout.get("viewpoint") or DEFAULT_PCD_VIEWPOINT))
+    vp = " ".join(repr(float(x)) for x in (layout.get("viewpoint") or DEFAULT_PCD_VIEWPOINT))
     header = ("# .PCD v0.7 - Point Cloud Data file format\nVERSION 0.7\n"
               f"FIELDS {' '.join(names)}\nSIZE {' '.join(map(str, sizes))}\nTYPE {' '.join(types)}\n"
               f"COUNT {' '.join('1' for _ in names)}\nWIDTH {width}\nHEIGHT {height}\nVIEWPOINT {vp}\n"

@@ -89,4 +89,33 @@ def test_errors_name_the_problem(tmp_path):
     (tmp_path / "empty.ply").write_bytes(b"")
     with pytest.raises(ValueError, match="no points read"):
         read_cloud(tmp_path / "empty.ply")
-    assert set(FORMATS) == {".ply", ".pcd", ".npz", ".xyz", ".xyzn", ".las", ".laz"}
+    assert set(FORMATS) == {".ply", ".pcd", ".npz", ".xyz", ".xyzn", ".las", ".laz", ".e57"}
+
+
+def test_pcd_with_layout_reads_back_exactly(tmp_path):
+    """write_cloud's own PCD (8-byte x y z, 4-byte normals, VIEWPOINT) reads back: Open3D's reader returned
+    garbage normals for these mixed field sizes, and the VIEWPOINT was rounded to 6 digits."""
+    import open3d as o3d
+
+    from ocmg_o3d.cloud_io import read_cloud, write_cloud
+    from ocmg_o3d.viewpoint import read_viewpoint
+
+    rng = np.random.default_rng(0)
+    p = rng.normal(size=(200, 3)) + [512_345.678, 5_432_101.234, 87.5]
+    n = rng.normal(size=(200, 3))
+    n /= np.linalg.norm(n, axis=1, keepdims=True)
+    t = o3d.t.geometry.PointCloud(o3d.core.Tensor(p))
+    t.point.normals = o3d.core.Tensor(n)
+    t.point["intensity"] = o3d.core.Tensor(rng.uniform(size=(200, 1)).astype(np.float32))
+    vp = [512_340.123456789, 5_432_100.987654321, 120.25, 1, 0, 0, 0]
+    write_cloud(tmp_path / "a.pcd", t, layout={"width": 20, "height": 10, "viewpoint": vp})
+    r = read_cloud(tmp_path / "a.pcd")
+    assert np.array_equal(r.point.positions.numpy(), p), "positions not exact"
+    err = np.abs(r.point.normals.numpy() - n).max()
+    assert err < 1e-6, f"normals off by {err:.3g} (float32 storage allows 1e-7)"
+    assert np.allclose(r.point["intensity"].numpy(), t.point["intensity"].numpy())
+    assert np.allclose(read_viewpoint(tmp_path / "a.pcd"), vp[:3], rtol=0, atol=1e-8), read_viewpoint(tmp_path / "a.pcd")
+    # Open3D's own reader gets the same (it misreads mixed field sizes, so the writer does not mix them)
+    o = o3d.t.io.read_point_cloud(str(tmp_path / "a.pcd"))
+    err = np.abs(o.point.normals.numpy() - n).max()
+    assert err < 1e-6, f"Open3D reads the normals off by {err:.3g}"

@@ -22,7 +22,7 @@ def test_public_surface_is_explicit():
 
 
 def test_import_does_no_work():
-    code = "import sys, ocmg_o3d; print(sorted(m for m in ('open3d', 'torch', 'matplotlib') if m in sys.modules))"
+    code = "import sys, ocmg_o3d; print(sorted(m for m in ('open3d', 'torch', 'matplotlib', 'dask', 'pye57', 'laspy') if m in sys.modules))"
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=60).stdout
     assert out.strip() == "[]", f"importing ocmg_o3d imported {out.strip()}"
 

@@ -254,3 +254,50 @@ def test_scan_gallery_renders_headless(tmp_path):
     for kind in ("normals", "facing", "poisson"):
         im = np.asarray(Image.open(tmp_path / "g" / f"frame_{kind}.png").convert("RGB"))
         assert im.reshape(-1, 3).std(axis=0).max() > 10, f"{kind} picture is blank"
+
+
+def _room_e57(path, rng):
+    """Two scans of a spherical room (radius 3) from inside, with poses; returns the scanner positions."""
+    pye57 = pytest.importorskip("pye57", reason="the e57 extra is not installed (pip install 'ocmg-o3d[e57]')")
+    poses = [(np.array([0.5, 0.0, 0.2]), np.array([1.0, 0.0, 0.0, 0.0])),
+             (np.array([-0.6, 0.4, -0.1]), np.array([np.cos(0.4), 0.0, 0.0, np.sin(0.4)]))]  # 46 deg about z
+    e57 = pye57.E57(str(path), mode="w")
+    for t, q in poses:
+        p = rng.normal(size=(6000, 3))
+        p = 3.0 * p / np.linalg.norm(p, axis=1, keepdims=True)
+        w, x, y, z = q
+        rot = np.array([[1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)],
+                        [2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)],
+                        [2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)]])
+        local = (p - t) @ rot  # world = rot @ local + t
+        e57.write_scan_raw({"cartesianX": local[:, 0], "cartesianY": local[:, 1], "cartesianZ": local[:, 2],
+                            "intensity": rng.uniform(size=len(p))}, translation=t, rotation=q)
+    e57.close()
+    return [t for t, _ in poses]
+
+
+def test_e57_scan_poses_are_the_sensors(tmp_path):
+    """A room scanned from inside twice (E57 with poses): read in the global frame, each point with its
+    scanner; the CLI orients every normal toward its own scanner (a closed room would otherwise face out)."""
+    rng = np.random.default_rng(0)
+    src = tmp_path / "room.e57"
+    sensors = _room_e57(src, rng)
+    pcd = oc.read_cloud(src)
+    pts = pcd.point.positions.numpy()
+    err = np.abs(np.linalg.norm(pts, axis=1) - 3.0).max()
+    assert err < 1e-6, f"poses not applied: points off the room's sphere by {err:.3g} (not applied: ~0.5)"
+    sp = pcd.point["sensor_position"].numpy()
+    scan = pcd.point["scan_index"].numpy().reshape(-1)
+    for i, s in enumerate(sensors):
+        assert np.allclose(sp[scan == i], s), f"scan {i}: sensor position not its pose translation"
+    out = tmp_path / "room.ply"
+    r = subprocess.run([sys.executable, "-m", "ocmg_o3d", "init", str(src), str(out)], capture_output=True,
+                       text=True, timeout=600)
+    assert r.returncode == 0, r.stderr
+    assert "scan poses (2 scanner positions)" in r.stdout, r.stdout
+    res = oc.read_cloud(out)
+    n, p = res.point.normals.numpy(), res.point.positions.numpy()
+    facing = 100 * (np.einsum("ij,ij->i", n, res.point["sensor_position"].numpy() - p) > 0).mean()
+    assert facing == 100.0, f"{facing:.3f} % of the room's normals face their scanner"
+    with pytest.raises(ValueError, match="E57 is read, not written"):
+        oc.write_cloud(tmp_path / "x.e57", res)
