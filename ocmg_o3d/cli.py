@@ -124,7 +124,7 @@ def _refine(a) -> int:
     init = "cloud" if a.init == "cloud" else None
     t0 = time.perf_counter()
     res, conf = refine_normals(valid, viewpoint=vp, init=init, model=a.model, mode=a.mode, seed=a.seed,
-                               precision=a.precision, return_confidence=True, progress=True)
+                               precision=a.precision, device=a.device, return_confidence=True, progress=True)
     dt = time.perf_counter() - t0
     extra = {"ocmg_confidence": conf.astype(np.float32)[:, None]} if a.save_confidence else None
     _write_scan(a, full, bad, res, layout, extra)
@@ -193,7 +193,8 @@ def _refine_tiles(a) -> int:
                            method=a.method, viewpoint=vp,
                            airborne={"auto": None, "yes": True, "no": False}[a.airborne],
                            sensor_fields=tuple(a.sensor_fields.split(",")) if a.sensor_fields else None,
-                           invalid=a.invalid, model=a.model, mode=a.mode, seed=a.seed, tile_points=a.tile_points,
+                           invalid=a.invalid, model=a.model, mode=a.mode, seed=a.seed, device=a.device,
+                           tile_points=a.tile_points,
                            save_confidence=a.save_confidence, keep_work=a.keep_work, progress=True)
     for w in caught:
         print(f"warning: {w.message}", file=sys.stderr)
@@ -401,6 +402,8 @@ def _parser() -> argparse.ArgumentParser:
     r.add_argument("--precision", default="float32", choices=["float32", "bfloat16"],
                    help="network arithmetic (bfloat16: CPU autocast, for CPUs with AMX/AVX512-BF16)")
     r.add_argument("--model", default=None, help="weights file (default: the shipped model)")
+    r.add_argument("--device", default="cpu", help="where the network runs: cpu, cuda, cuda:N or auto (a GPU "
+                                                    "when torch sees one)")
     r.add_argument("--seed", type=int, default=0)
     r.add_argument("--save-confidence", action="store_true",
                    help="also store the per-point orientation confidence as attribute ocmg_confidence")
@@ -426,6 +429,7 @@ def _parser() -> argparse.ArgumentParser:
     rt.add_argument("--mode", default="fast", choices=["fast", "balanced", "accurate"])
     rt.add_argument("--model", default=None, help="weights file (default: the shipped model)")
     rt.add_argument("--seed", type=int, default=0)
+    rt.add_argument("--device", default="cpu", help="where each worker runs the network: cpu, cuda, cuda:N, auto")
     rt.add_argument("--tile-points", type=int, default=250_000, help="split size for one large input file")
     rt.add_argument("--save-confidence", action="store_true")
     rt.add_argument("--keep-work", action="store_true", help="keep per-tile work files after a complete run")

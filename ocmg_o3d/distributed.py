@@ -303,11 +303,11 @@ def _normals(i: int, tiles: list[dict], nbrs: list[int], opts: dict) -> dict:
 def _tile_normals(ext: np.ndarray, rays: np.ndarray | None, opts: dict) -> tuple:
     """``(normals (M,3), confidence (M,))`` of a tile plus halo, by ``opts["method"]``."""
     if opts["method"] == "refine":
-        from .refine import FLIP_MARGIN, _refine_array
+        from .refine import FLIP_MARGIN, _refine_array, resolve_device
 
         return _refine_array(ext, None, rays, model=opts["model"], mode=opts["mode"], batch_size=opts["batch_size"],
                              seed=opts["seed"], flip_margin=FLIP_MARGIN, max_tile_points=None,
-                             precision="float32", progress=False)
+                             precision="float32", progress=False, device=resolve_device(opts["device"]))
     from .initializer import _initial_normals
 
     res = _initial_normals(ext, seed=opts["seed"], rays=rays)
@@ -480,7 +480,8 @@ def _model_id(model) -> str:
 def refine_tiles(inputs, out_dir, *, scheduler: str | None = None, n_workers: int = 2,
                  threads_per_worker: int = 1, method: str = "refine", viewpoint=None, airborne: bool | None = None,
                  sensor_fields: tuple[str, ...] | None = None, invalid: str = "error", model=None,
-                 mode: str = "fast", batch_size: int = 32, seed: int = 0, tile_points: int = 250_000,
+                 mode: str = "fast", batch_size: int = 32, seed: int = 0, device: str = "cpu",
+                 tile_points: int = 250_000,
                  save_confidence: bool = False, keep_work: bool = False, progress: bool = True) -> TilesReport:
     """Orient a tiled cloud on a Dask cluster, tile by tile, out of core.
 
@@ -523,6 +524,9 @@ def refine_tiles(inputs, out_dir, *, scheduler: str | None = None, n_workers: in
         Weights file (``.safetensors`` with its config); default the shipped model.
     mode, batch_size, seed
         As in :func:`ocmg_o3d.refine_normals_array`.
+    device : {"cpu", "cuda", "cuda:N", "auto"}, default "cpu"
+        Where each worker runs the network (resolved on the worker: ``auto``
+        uses a GPU where that worker has one).
     tile_points : int, default 250_000
         Split size when ``inputs`` is one large file.
     save_confidence : bool, default False
@@ -569,6 +573,9 @@ def refine_tiles(inputs, out_dir, *, scheduler: str | None = None, n_workers: in
         from .refine import _inference_net, _resolve_model
 
         _check_refine_options(mode, batch_size)
+        from .refine import check_device_name
+
+        check_device_name(device)
         if model is not None and not isinstance(model, (str, os.PathLike)):
             raise TypeError("model must be None or a path to weights for refine_tiles (workers load it "
                             f"themselves); got {type(model).__name__}")
@@ -586,7 +593,7 @@ def refine_tiles(inputs, out_dir, *, scheduler: str | None = None, n_workers: in
             "model": None if model is None else str(model), "model_id": _model_id(model) if method == "refine" else "",
             "invalid": invalid, "viewpoint": viewpoint, "airborne": airborne,
             "sensor_fields": list(sensor_fields) if sensor_fields else None, "threads": int(threads_per_worker),
-            "work": str(work), "out": str(out), "save_confidence": bool(save_confidence)}
+            "work": str(work), "out": str(out), "save_confidence": bool(save_confidence), "device": device}
     settings = json.dumps(_settings_key(opts), sort_keys=True)
 
     if scheduler is None:

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import re
 from pathlib import Path
 
 import numpy as np
@@ -9,7 +10,8 @@ import numpy as np
 from ._validation import as_normals, as_points, as_view_rays, check_spans_plane
 from .viewpoint import face
 
-__all__ = ["refine_normals", "refine_normals_array", "select_queries", "MODES", "NoModelError"]
+__all__ = ["refine_normals", "refine_normals_array", "select_queries", "resolve_device", "MODES", "DEVICES",
+           "NoModelError"]
 
 
 class NoModelError(RuntimeError):
@@ -115,7 +117,7 @@ FLIP_MARGIN = 1.0
 def refine_normals_array(points, *, viewpoint=None, init=None, model=None, mode: str = "fast",
                          batch_size: int = DEFAULT_BATCH,
                          seed: int = 0, flip_margin: float = FLIP_MARGIN, max_tile_points: int | None = 500_000,
-                         precision: str = "float32", progress: bool = False):
+                         precision: str = "float32", device: str = "cpu", progress: bool = False):
     """Refine oriented normals of an ``(N, 3)`` array.
 
     Parameters
@@ -160,8 +162,14 @@ def refine_normals_array(points, *, viewpoint=None, init=None, model=None, mode:
         Tiling changes the result only near borders and through the global
         subsample ``D``, which is then drawn from the tile.
     precision : {"float32", "bfloat16"}, default "float32"
-        Arithmetic of the network; ``bfloat16`` uses torch's CPU autocast
+        Arithmetic of the network; ``bfloat16`` uses torch's autocast
         (see :data:`PRECISIONS`).
+    device : {"cpu", "cuda", "cuda:N", "auto"}, default "cpu"
+        Where the network runs; ``auto``: the first CUDA GPU when torch sees
+        one, else the CPU. Everything else (neighbourhoods, initialiser)
+        stays on the CPU. A GPU gives the same normals within float
+        rounding (tested where CUDA is present); ``ValueError`` naming it
+        when the device is not there.
     progress : bool, default False
         Show a tqdm bar.
 
@@ -178,16 +186,46 @@ def refine_normals_array(points, *, viewpoint=None, init=None, model=None, mode:
     """
     _check_options(mode=mode, batch_size=batch_size, flip_margin=flip_margin, max_tile_points=max_tile_points,
                    precision=precision)
+    device = resolve_device(device)
     pts = as_points(points, min_points=3)
     return _refine_array(pts, *_validated(pts, init, viewpoint), model=model, mode=mode, batch_size=int(batch_size),
                          seed=seed, flip_margin=float(flip_margin), max_tile_points=max_tile_points,
-                         precision=precision, progress=progress)
+                         precision=precision, progress=progress, device=device)
 
 
 def _validated(pts: np.ndarray, init, viewpoint) -> tuple:
     """The public functions' checks after ``as_points``: ``(init (N, 3) unit or None, rays or None)``."""
     check_spans_plane(pts)
     return (None if init is None else as_normals(init, len(pts), name="init")), as_view_rays(viewpoint, pts)
+
+
+#: What ``device=`` accepts besides ``"cuda:N"``.
+DEVICES = ("cpu", "cuda", "auto")
+
+
+def check_device_name(device) -> None:
+    """``ValueError`` unless ``device`` is one of :data:`DEVICES` or ``"cuda:N"`` (its presence is not checked)."""
+    if not isinstance(device, str) or not (device in DEVICES or re.fullmatch(r"cuda:\d+", device)):
+        raise ValueError(f"device must be one of {DEVICES} or 'cuda:N'; got {device!r}")
+
+
+def resolve_device(device) -> str:
+    """``device=`` as a torch device string: ``"cpu"``, ``"cuda"`` / ``"cuda:N"`` (checked to exist), or
+    ``"auto"`` resolved to ``"cuda"`` when torch sees a GPU, else ``"cpu"``."""
+    check_device_name(device)
+    if device == "cpu":
+        return device
+    import torch
+
+    if device == "auto":
+        return "cuda" if torch.cuda.is_available() else "cpu"
+    if not torch.cuda.is_available():
+        raise ValueError(f"device={device!r} but torch {torch.__version__} sees no CUDA GPU; use device='cpu' "
+                         "or 'auto'")
+    index = int(device.split(":")[1]) if ":" in device else 0
+    if index >= torch.cuda.device_count():
+        raise ValueError(f"device={device!r} but torch sees {torch.cuda.device_count()} CUDA GPU(s)")
+    return device
 
 
 def _check_options(*, mode, batch_size, flip_margin, max_tile_points, precision) -> None:
@@ -205,11 +243,11 @@ def _check_options(*, mode, batch_size, flip_margin, max_tile_points, precision)
 
 def _refine_array(pts: np.ndarray, init: np.ndarray | None, rays: np.ndarray | None, *, model, mode: str,
                   batch_size: int, seed: int, flip_margin: float, max_tile_points: int | None, precision: str,
-                  progress: bool):
+                  progress: bool, device: str = "cpu"):
     """:func:`refine_normals_array` on validated input: ``pts`` finite ``(N, 3) float64`` spanning a plane,
     ``init`` None or unit ``(N, 3) float64``, ``rays`` None or unit directions toward each point's sensor,
     options checked."""
-    net = _inference_net(_resolve_model(model))
+    net = _inference_net(_resolve_model(model)).to(device)
     if max_tile_points is None or len(pts) <= max_tile_points:
         return _refine_cloud(pts, init, net, mode, batch_size, seed, flip_margin, progress, precision=precision,
                              rays=rays)
@@ -277,16 +315,18 @@ def _refine_cloud(pts, init, net, mode, batch_size, seed, flip_margin, progress,
     vote = np.zeros(n)
     conf_acc = np.zeros(n)
     net.eval()
+    dev = next(net.parameters()).device
 
     def forward(b):
         # runs in a worker thread: inference mode and autocast are thread-local, so they are entered here
-        autocast = torch.autocast("cpu", dtype=torch.bfloat16, enabled=precision == "bfloat16")
+        autocast = torch.autocast(dev.type, dtype=torch.bfloat16, enabled=precision == "bfloat16")
         with torch.inference_mode(), autocast:
-            out = net(torch.from_numpy(b["patch"]), torch.from_numpy(b["sample"]), torch.from_numpy(b["init"]),
-                      torch.from_numpy(b["point_init"]) if "point_init" in b else None)
+            out = net(*(None if x is None else torch.from_numpy(x).to(dev)
+                        for x in (b["patch"], b["sample"], b["init"], b.get("point_init"))))
             c_q = (torch.sigmoid(out["logit_pos"]) - torch.sigmoid(out["logit_neg"])).abs()
-            return (out["normal"].double().numpy(), c_q.double().numpy(),  # double(): bf16 -> f64
-                    out["point_normals"].double().numpy() if cfg.patch_to_patch else None)
+            # double(): bf16 -> f64
+            return (out["normal"].double().cpu().numpy(), c_q.double().cpu().numpy(),
+                    out["point_normals"].double().cpu().numpy() if cfg.patch_to_patch else None)
 
     pending = []  # (index, weights...) of batches not yet added: one bincount per flush, not per batch
 
@@ -324,7 +364,7 @@ def _refine_cloud(pts, init, net, mode, batch_size, seed, flip_margin, progress,
         2-thread pass at a time on this project's machine; identical numbers); results are added in order."""
         from concurrent.futures import ThreadPoolExecutor
 
-        workers = max(1, torch.get_num_threads())
+        workers = 1 if dev.type == "cuda" else max(1, torch.get_num_threads())  # a GPU: one stream of batches
         starts = range(0, len(queries), int(batch_size))
         bar = tqdm(total=len(starts), desc="refine", disable=not progress, unit="batch")
         torch.set_num_threads(1)
@@ -383,7 +423,7 @@ def _apply_sensor(normals: np.ndarray, conf: np.ndarray, rays: np.ndarray | None
 
 def refine_normals(pcd, *, viewpoint=None, init=None, model=None, mode: str = "fast", batch_size: int = DEFAULT_BATCH,
                    seed: int = 0,
-                   max_tile_points: int | None = 500_000, precision: str = "float32",
+                   max_tile_points: int | None = 500_000, precision: str = "float32", device: str = "cpu",
                    return_confidence: bool = False, progress: bool = False):
     """Refined oriented normals for an Open3D cloud (OCMG-Net).
 
@@ -398,7 +438,7 @@ def refine_normals(pcd, *, viewpoint=None, init=None, model=None, mode: str = "f
         ``pcd``, or ``None`` for the built-in PCA + MST initialiser.
     model : OCMGNet or path, optional
         Default: the shipped CPU model (``ocmg_o3d/weights``).
-    mode, batch_size, seed, max_tile_points, precision, progress
+    mode, batch_size, seed, max_tile_points, precision, device, progress
         See :func:`refine_normals_array`.
     return_confidence : bool, default False
         Also return the per-point orientation confidence ``(N,) float64``.
@@ -414,6 +454,7 @@ def refine_normals(pcd, *, viewpoint=None, init=None, model=None, mode: str = "f
 
     _check_options(mode=mode, batch_size=batch_size, flip_margin=FLIP_MARGIN, max_tile_points=max_tile_points,
                    precision=precision)
+    device = resolve_device(device)
     pts = cloud_points(pcd, min_points=3)
     if isinstance(init, str):
         if init != "cloud":
@@ -423,6 +464,7 @@ def refine_normals(pcd, *, viewpoint=None, init=None, model=None, mode: str = "f
             raise ValueError("init='cloud' but pcd has no normals")
     normals, conf = _refine_array(pts, *_validated(pts, init, viewpoint), model=model, mode=mode,
                                   batch_size=int(batch_size), seed=seed, flip_margin=FLIP_MARGIN,
-                                  max_tile_points=max_tile_points, precision=precision, progress=progress)
+                                  max_tile_points=max_tile_points, precision=precision, progress=progress,
+                                  device=device)
     out = with_normals(pcd, normals)
     return (out, conf) if return_confidence else out

@@ -195,3 +195,31 @@ def test_refine_normals_validates_its_input_once(monkeypatch):
     ocmg_o3d.refine_normals(pcd, init=pts)
     # as_normals validates init through as_points: once for the points, once for init
     assert calls == {"as_points": 2, "as_normals": 1, "check_spans_plane": 1}, calls
+
+
+def test_device_option():
+    """device='cpu' and 'auto' (no GPU here) give the default's normals; unknown or absent devices raise."""
+    pts = _sphere(3000, seed=11)
+    ref, conf = refine_normals_array(pts)
+    for dev in ("cpu", "auto") if not torch.cuda.is_available() else ("cpu",):
+        n, c = refine_normals_array(pts, device=dev)
+        assert np.array_equal(n, ref) and np.array_equal(c, conf), f"device={dev!r} changed the result"
+    for bad in ("tpu", "cuda:x", 0, None):
+        with pytest.raises(ValueError, match="device must be one of"):
+            refine_normals_array(pts, device=bad)
+    if not torch.cuda.is_available():
+        with pytest.raises(ValueError, match="sees no CUDA GPU"):
+            refine_normals_array(pts, device="cuda")
+
+
+@pytest.mark.skipif(not torch.cuda.is_available(), reason="no CUDA GPU")
+def test_cuda_matches_cpu():
+    """On a GPU the normals match the CPU's within 0.05 deg (float32 reductions in another order) and the
+    signs on 99.9 % of points."""
+    pts = _sphere(20_000, seed=12)
+    cpu = refine_normals_array(pts, device="cpu")[0]
+    gpu = refine_normals_array(pts, device="cuda")[0]
+    dots = np.einsum("ij,ij->i", cpu, gpu)
+    assert (dots > 0).mean() >= 0.999, f"signs agree on {100 * (dots > 0).mean():.3f} %"
+    worst = np.degrees(np.arccos(np.clip(np.abs(dots), 0, 1))).max()
+    assert worst < 0.05, f"GPU normals differ from the CPU's by up to {worst:.4f} deg"
