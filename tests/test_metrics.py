@@ -87,3 +87,18 @@ def test_average_scores_counts_flips():
 def test_zero_normals_rejected():
     with pytest.raises(ValueError, match="zero-length"):
         metrics.angle_errors(np.zeros((2, 3)), np.ones((2, 3)), oriented=True)
+
+
+def test_ipsr_peer_orients_a_torus():
+    """iPSR from random normals (a benchmark row): consistent, outward, within a few degrees."""
+    from ocmg_o3d.eval.ipsr import ipsr_normals
+    from ocmg_o3d.eval import shapes
+
+    p, n = shapes.analytic_shape("torus_analytic").sample(5000, np.random.default_rng(0))
+    m, it = ipsr_normals(p, depth=6, return_iterations=True)
+    d = np.einsum("ij,ij->i", m, n)
+    assert (d > 0).mean() > 0.99, f"only {100 * (d > 0).mean():.2f} % outward after {it} iterations"
+    err = np.degrees(np.arccos(np.clip(d, -1, 1))).mean()
+    assert err < 5.0, f"mean error {err:.2f} deg >= 5 deg"
+    again = ipsr_normals(p, depth=6)
+    assert np.array_equal(m, again), "same seed, different normals (the Poisson solve runs on one thread)"

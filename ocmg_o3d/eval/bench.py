@@ -6,6 +6,8 @@ Estimators are named:
 - ``o3d-pca<K>-mst<M>``: the same with separate sizes (the authors' setting is ``o3d-pca112-mst10``);
 - ``meshlab-k<K>``: MeshLab's point-cloud normals (pymeshlab ``compute_normal_for_point_clouds``, K
   neighbours: PCA with MeshLab's own consistent orientation), a normal source independent of Open3D;
+- ``ipsr``: iPSR (Hou et al. 2022), iterated Poisson reconstruction from random normals
+  (:mod:`ocmg_o3d.eval.ipsr`), the strongest viewpoint-free orientation method that runs on a CPU;
 - ``init``: ocmg_o3d's data-driven initialiser (:func:`ocmg_o3d.estimate_initial_normals`);
   ``init-norepair``: the same without its sign repair (``sign_repair=False``, the initialiser before it);
 - ``ocmg``, ``ocmg-balanced``, ``ocmg-accurate``: :func:`ocmg_o3d.refine_normals_array` in that mode
@@ -112,13 +114,18 @@ def get_estimator(name: str, *, model=None) -> Estimator:
     if m:
         k = int(m.group(1))
         return Estimator(name, lambda p, s: _meshlab(p, k), f"MeshLab PCA k={k} + its own orientation")
+    if name == "ipsr":
+        from .ipsr import ipsr_normals
+
+        return Estimator(name, lambda p, s: ipsr_normals(p, seed=s), "iPSR (iterated screened Poisson, random start)")
     if name in ("init", "init-norepair"):
         from ..initializer import estimate_initial_normals
 
         repair = name == "init"
         return Estimator(name, lambda p, s: estimate_initial_normals(p, sign_repair=repair, seed=s),
                          "ocmg_o3d data-driven PCA + MST initialiser" + ("" if repair else ", without sign repair"))
-    raise ValueError(f"unknown estimator {name!r}; use o3d-k<K>, o3d-pca<K>-mst<M>, meshlab-k<K>, init, init-norepair, "
+    raise ValueError(f"unknown estimator {name!r}; use o3d-k<K>, o3d-pca<K>-mst<M>, meshlab-k<K>, ipsr, init, "
+                     "init-norepair, "
                      "ocmg[-fast|-balanced|-accurate] or ocmg@<estimator>")
 
 
