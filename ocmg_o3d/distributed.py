@@ -876,12 +876,13 @@ def _leaf_of(points: np.ndarray, tree) -> np.ndarray:
 
 
 def split_cloud(path, out_dir, *, tile_points: int = 250_000, chunk: int = 1_000_000,
-                progress: bool = True) -> list[Path]:
+                sample_points: int = 1_000_000, progress: bool = True) -> list[Path]:
     """Split one cloud file into tiles of about ``tile_points`` points, without holding it in memory.
 
-    Binary PLY is memory-mapped and streamed in ``chunk`` rows (two passes:
-    a strided sample for the median splits, then each chunk appended to its
-    tile); other formats are read whole once (state what you give it).
+    Binary PLY is memory-mapped and LAS/LAZ read with laspy's chunk
+    iterator, in ``chunk`` rows: one pass draws every ``n / sample_points``-th
+    point for the median splits, a second appends each chunk's rows to their
+    tiles' part files; other formats are read whole once.
     Tiles are binary PLY files ``tile_00000.ply`` ... with every attribute
     of the input plus ``source_index`` (the row in the input file).
     Deterministic: the same file gives the same tiles. A folder that already
@@ -907,10 +908,11 @@ def split_cloud(path, out_dir, *, tile_points: int = 250_000, chunk: int = 1_000
         if rec.get("stamp") == stamp and all((dst / n).is_file() for n in rec["tiles"]):
             return [dst / n for n in rec["tiles"]]
     source = _Source(src)
-    sample = source.sample(chunk)
+    sample = source.sample(chunk, int(sample_points))
     n = source.n
     finite = np.isfinite(sample).all(axis=1)
-    tree = _split_tree(sample[finite], max(1, int(tile_points * finite.sum() / max(len(sample), 1))))
+    # a leaf of the sample holds tile_points scaled by the sample's share of the cloud
+    tree = _split_tree(sample[finite], max(1, int(tile_points * len(sample) / n)))
     n_leaves = tree[4]
     parts = [dst / f".tile_{i:05d}.part" for i in range(n_leaves)]
     for p in parts:

@@ -281,6 +281,11 @@ def test_split_one_file_out_of_core(tmp_path):
     again = oc.split_cloud(src, tmp_path / "split2", tile_points=8_000, chunk=13_000, progress=False)
     assert [oc.read_cloud(f).point.positions.numpy().tobytes() for f in files] == \
         [oc.read_cloud(f).point.positions.numpy().tobytes() for f in again], "split depends on the chunk size"
+    # splits chosen on a sample (as for clouds above sample_points) still give tiles of about tile_points
+    sampled = oc.split_cloud(src, tmp_path / "split3", tile_points=8_000, chunk=7_000, sample_points=3_000,
+                             progress=False)
+    sizes = [len(oc.read_cloud(f).point.positions) for f in sampled]
+    assert sum(sizes) == len(pts) and max(sizes) <= 8_000 * 1.25 and len(sizes) >= 4, sizes
 
 
 def test_options_checked_before_any_cluster(tmp_path):
