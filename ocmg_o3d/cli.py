@@ -200,7 +200,7 @@ def _refine_tiles(a) -> int:
         print(f"warning: {w.message}", file=sys.stderr)
     counts = {s: sum(t.status == s for t in rep.tiles) for s in ("written", "skipped", "failed")}
     print(f"{len(rep.tiles)} tiles: {counts['written']} written, {counts['skipped']} up to date, "
-          f"{counts['failed']} failed; {rep.edges} tile pairs stitched, {rep.flipped} tiles flipped; "
+          f"{counts['failed']} failed; {rep.edges} pairs of tile parts stitched, {rep.flipped_parts} parts flipped; "
           f"{rep.seconds:.1f} s; peak RSS client {rep.client_peak_rss_gb:.2f} GB, workers "
           f"{max(rep.worker_peak_rss_gb.values(), default=0):.2f} GB; report: {Path(a.output) / 'report.json'}")
     for t in rep.failed:

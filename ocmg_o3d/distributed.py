@@ -15,14 +15,16 @@ holds a few numbers per tile and per tile pair:
    its neighbours within its halo width, computes normals on both
    (:func:`ocmg_o3d.refine_normals_array` or the initialiser), and writes
    the core's normals and the halo's to a work file (atomically).
-3. **votes**: for each neighbour, the sum of ``n_i . n_j`` over the points
-   both computed (tile ``i``'s halo normals against ``j``'s own), plus the
-   tile's share of the divergence volume and vector area of the surface.
-4. The client picks one sign per tile on this small graph (maximum spanning
-   forest on ``|vote|``, signs propagated from the largest tile of each
-   group, then the group flipped outward when it encloses a volume, else to
-   the side most of its points' tiles chose), and **write** tasks write each
-   tile's result with its sign, atomically.
+3. **votes**: each tile is cut into its connected parts (the components the
+   initialiser oriented one by one, so each may carry its own global sign);
+   for each part and each neighbouring part, the sum of ``n_i . n_j`` over
+   the points both computed (tile ``i``'s halo normals against ``j``'s own),
+   plus each part's divergence volume and vector area.
+4. The client picks one sign per tile part on this small graph (maximum
+   spanning forest on ``|vote|``, signs propagated from the largest part of
+   each group, then the group flipped outward when it encloses a volume,
+   else to the side most of its points chose), and **write** tasks write
+   each tile with its parts' signs, atomically.
 
 Tiles that carry a sensor (PCD ``VIEWPOINT``, per-point sensor fields) or
 are airborne (``viewpoint="up"``) face it point by point and need no
@@ -52,7 +54,7 @@ METHODS = ("refine", "init")
 _WORK = ".ocmg_work"
 _SIDECAR = ".ocmg.json"
 _MIN_POINTS = 4
-_VERSION = 1
+_VERSION = 2  # of the work and sidecar files; part of every key
 #: a stitched group of tiles encloses a volume when its vector area is at most this share of its area
 _CLOSED_MAX = 0.25
 
@@ -61,12 +63,15 @@ _CLOSED_MAX = 0.25
 class TileResult:
     """One tile's outcome. ``status``: ``"written"``, ``"skipped"`` (output up to date) or ``"failed"``
     (``error`` says why). ``reused``: its normals came from the work file of an interrupted run.
+    ``components``: connected parts of the tile, each stitched with its own sign; ``sign``: +1 / -1 when
+    all got that sign, 0 when they differ.
     ``peak_rss_gb``: peak RSS of the worker process that computed it, when it finished."""
 
     name: str
     status: str
     points: int = 0
     sign: int = 1
+    components: int = 1
     seconds: float = 0.0
     peak_rss_gb: float = 0.0
     halo_points: int = 0
@@ -76,11 +81,12 @@ class TileResult:
 
 @dataclass
 class TilesReport:
-    """What :func:`refine_tiles` did: per-tile results, the stitching graph, wall time and memory."""
+    """What :func:`refine_tiles` did: per-tile results, the stitching graph (``edges``: pairs of tile parts
+    that share points; ``flipped_parts``: parts whose sign was reversed), wall time and memory."""
 
     tiles: list[TileResult]
     edges: int = 0
-    flipped: int = 0
+    flipped_parts: int = 0
     seconds: float = 0.0
     client_peak_rss_gb: float = 0.0
     worker_peak_rss_gb: dict = field(default_factory=dict)
@@ -257,7 +263,10 @@ def _normals(i: int, tiles: list[dict], nbrs: list[int], opts: dict) -> dict:
     me = tiles[i]
     work = Path(opts["work"]) / f"{me['key']}.npz"
     if work.is_file():
-        return {"i": i, "seconds": 0.0, "peak_rss_gb": _peak_rss_gb(), "cached": True, "halo_points": 0}
+        with np.load(work) as z:
+            n_comp = len(z["size"])
+        return {"i": i, "seconds": 0.0, "peak_rss_gb": _peak_rss_gb(), "cached": True, "halo_points": 0,
+                "components": n_comp}
     src = Path(me["path"])
     pcd, pts, bad = _read_positions(src, opts["invalid"])
     valid = ~bad
@@ -287,79 +296,120 @@ def _normals(i: int, tiles: list[dict], nbrs: list[int], opts: dict) -> dict:
         warnings.simplefilter("ignore", OrientationWarning)
         normals, conf = _tile_normals(ext, ext_rays, opts)
     n_core = len(core)
-    arrays = {"normals": normals[:n_core], "confidence": conf[:n_core], "sensor": np.array(rays_core is not None)}
-    arrays.update(_surface_stats(ext, normals, n_core, np.asarray(opts["center"])))
+    label, stats = _components(ext, normals, n_core, np.asarray(opts["center"]))
+    arrays = {"normals": normals[:n_core], "confidence": conf[:n_core], "sensor": np.array(rays_core is not None),
+              "component": label[:n_core], **stats}
     for k, (j, idx) in enumerate(zip(nbrs, halo_idx)):
         start = n_core + sum(len(h) for h in halo_idx[:k])
         arrays[f"halo_{k}_tile"] = np.array(tiles[j]["name"])
         arrays[f"halo_{k}_index"] = idx
         arrays[f"halo_{k}_normals"] = normals[start:start + len(idx)]
+        arrays[f"halo_{k}_component"] = label[start:start + len(idx)]
     arrays["n_halo"] = np.array(len(nbrs))
     _atomic_npz(work, **arrays)
     return {"i": i, "seconds": time.perf_counter() - t0, "peak_rss_gb": _peak_rss_gb(), "cached": False,
-            "halo_points": len(ext) - n_core}
+            "halo_points": len(ext) - n_core, "components": int(len(stats["size"]))}
 
 
 def _tile_normals(ext: np.ndarray, rays: np.ndarray | None, opts: dict) -> tuple:
-    """``(normals (M,3), confidence (M,))`` of a tile plus halo, by ``opts["method"]``."""
+    """``(normals (M,3), confidence (M,))`` of a tile plus halo, by ``opts["method"]``. The origin is never
+    taken as a tile's sensor (a tile's file frame says nothing about where its sensor was; measured: torus
+    tiles around the origin passed the check and 12 % of their points turned inward)."""
     if opts["method"] == "refine":
         from .refine import FLIP_MARGIN, _refine_array, resolve_device
 
         return _refine_array(ext, None, rays, model=opts["model"], mode=opts["mode"], batch_size=opts["batch_size"],
                              seed=opts["seed"], flip_margin=FLIP_MARGIN, max_tile_points=None,
-                             precision="float32", progress=False, device=resolve_device(opts["device"]))
+                             precision="float32", progress=False, device=resolve_device(opts["device"]),
+                             origin_rule=False)
     from .initializer import _initial_normals
 
-    res = _initial_normals(ext, seed=opts["seed"], rays=rays)
+    res = _initial_normals(ext, seed=opts["seed"], rays=rays, origin_rule=False)
     return res.normals, np.where(res.guess, 0.5, 1.0)
 
 
-def _surface_stats(ext: np.ndarray, normals: np.ndarray, n_core: int, center: np.ndarray) -> dict:
-    """The core's share of ``sum (p - c) . n a`` (divergence volume x 3), ``sum n a`` and ``sum a``; ``a`` is
-    the area a point stands for, ``pi d8^2 / 8`` with ``d8`` its 8th-neighbour distance (halo included)."""
+def _components(ext: np.ndarray, normals: np.ndarray, n_core: int, center: np.ndarray) -> tuple:
+    """Connected parts of a tile's core, each a sign of its own in the stitching.
+
+    The initialiser orients each connected component of the tile plus halo on
+    its own (an open one with a guessed global sign), so a tile cut through
+    a scene or a ring holds parts whose signs are independent. Components
+    are those of the 8-nearest-neighbour graph of tile plus halo (the
+    initialiser's graph), numbered ``0..C-1`` over the ones with core
+    points; halo points of other components get ``-1``.
+
+    Returns ``(label (M,) int32, stats)`` with per component ``size`` (core
+    points), ``volume`` (``sum (p - c) . n a``: 3x the divergence volume),
+    ``vector_area`` (``sum n a``, (C, 3)) and ``area`` (``sum a``), over the
+    core; ``a = pi d8^2 / 8`` with ``d8`` the 8th-neighbour distance.
+    """
+    from scipy.sparse import coo_matrix
+    from scipy.sparse.csgraph import connected_components
     from scipy.spatial import cKDTree
 
-    k = min(9, len(ext))
-    d, _ = cKDTree(ext).query(ext[:n_core], k=k)
-    area = np.pi * np.asarray(d).reshape(n_core, -1)[:, -1] ** 2 / max(k - 1, 1)
+    m = len(ext)
+    k = min(9, m)
+    d, nb = cKDTree(ext).query(ext, k=k)
+    d, nb = np.asarray(d).reshape(m, -1), np.asarray(nb).reshape(m, -1)
+    rows = np.repeat(np.arange(m), k - 1)
+    graph = coo_matrix((np.ones(len(rows)), (rows, nb[:, 1:].ravel())), shape=(m, m))
+    _, raw = connected_components(graph, directed=False)
+    keep = np.unique(raw[:n_core])
+    renum = np.full(raw.max() + 1, -1, dtype=np.int32)
+    renum[keep] = np.arange(len(keep), dtype=np.int32)
+    label = renum[raw]
+    core_label = label[:n_core]
+    area = np.pi * d[:n_core, -1] ** 2 / max(k - 1, 1)
     n = normals[:n_core]
-    return {"volume": np.array(float(np.sum(np.einsum("ij,ij->i", ext[:n_core] - center, n) * area))),
-            "vector_area": (n * area[:, None]).sum(axis=0), "area": np.array(float(area.sum()))}
+    c = len(keep)
+    flux = np.einsum("ij,ij->i", ext[:n_core] - center, n) * area
+    return label, {"size": np.bincount(core_label, minlength=c),
+                   "volume": np.bincount(core_label, weights=flux, minlength=c),
+                   "vector_area": np.stack([np.bincount(core_label, weights=n[:, a] * area, minlength=c)
+                                            for a in range(3)], axis=1),
+                   "area": np.bincount(core_label, weights=area, minlength=c)}
 
 
-def _reference_normals(tile: dict, opts: dict) -> np.ndarray | None:
-    """Tile normals before its sign: the work file's, else (a finished tile whose work file is gone) the
-    written output's (its sign is then fixed at +1); ``None`` for a tile that failed."""
+def _reference_normals(tile: dict, opts: dict) -> tuple | None:
+    """``(normals, component labels)`` of a tile's valid rows before their signs: the work file's, else (a
+    finished tile whose work file is gone) the written output's as one component (its sign then fixed at
+    +1); ``None`` for a tile that failed."""
     work = Path(opts["work"]) / f"{tile['key']}.npz"
     if work.is_file():
         with np.load(work) as z:
-            return z["normals"]
+            return z["normals"], z["component"]
     if tile["name"] not in opts["finished"]:
         return None
     from .cloud_io import read_cloud
 
     out = read_cloud(Path(opts["out"]) / tile["name"], invalid="keep").point.normals.numpy()
-    return out[np.isfinite(out).all(axis=1)]
+    out = out[np.isfinite(out).all(axis=1)]
+    return out, np.zeros(len(out), dtype=np.int32)
 
 
 def _votes_task(i: int, tiles: list[dict], opts: dict) -> dict:
-    """``{j: (sum n_i . n_j, points)}`` over tile ``i``'s halo, and its surface statistics."""
+    """Sign votes of tile ``i``'s components against its neighbours' over its halo, ``[(c_i, j, c_j, sum n_i .
+    n_j), ...]``, and its components' sizes and surface statistics."""
     by_name = {t["name"]: k for k, t in enumerate(tiles)}
     with np.load(Path(opts["work"]) / f"{tiles[i]['key']}.npz") as z:
-        stats = {"volume": float(z["volume"]), "vector_area": z["vector_area"].tolist(),
-                 "area": float(z["area"]), "sensor": bool(z["sensor"])}
-        votes = {}
+        stats = {key: z[key].tolist() for key in ("size", "volume", "vector_area", "area")}
+        stats["sensor"] = bool(z["sensor"])
+        votes = []
         for k in range(int(z["n_halo"])):
             j = by_name[str(z[f"halo_{k}_tile"])]
-            idx = z[f"halo_{k}_index"]
-            if not len(idx):
-                continue
-            ref = _reference_normals(tiles[j], opts)
+            idx, mine = z[f"halo_{k}_index"], z[f"halo_{k}_component"]
+            ref = _reference_normals(tiles[j], opts) if len(idx) else None
             if ref is None:
                 continue
-            # halo indices are rows of the neighbour's file; its normals are of its valid rows
-            votes[j] = (float(np.einsum("ij,ij->", z[f"halo_{k}_normals"], ref[_valid_rank(tiles[j], idx)])),
-                        len(idx))
+            rank = _valid_rank(tiles[j], idx)  # halo rows are rows of the neighbour's file
+            theirs = ref[1][rank]
+            dots = np.einsum("ij,ij->i", z[f"halo_{k}_normals"], ref[0][rank])
+            ok = mine >= 0
+            width = int(theirs.max(initial=0)) + 1
+            pair = mine[ok].astype(np.int64) * width + theirs[ok]
+            keys, inv = np.unique(pair, return_inverse=True)
+            sums = np.bincount(inv, weights=dots[ok], minlength=len(keys))
+            votes += [(int(q // width), j, int(q % width), float(v)) for q, v in zip(keys, sums)]
     return {"i": i, "votes": votes, **stats}
 
 
@@ -371,7 +421,7 @@ def _valid_rank(tile: dict, idx: np.ndarray) -> np.ndarray:
     return np.searchsorted(np.flatnonzero(~bad), idx)
 
 
-def _write_task(i: int, tiles: list[dict], sign: int, opts: dict) -> dict:
+def _write_task(i: int, tiles: list[dict], signs: list[int], opts: dict) -> dict:
     import open3d as o3d
 
     from .cloud_io import pcd_layout, write_cloud, write_las_like
@@ -382,7 +432,7 @@ def _write_task(i: int, tiles: list[dict], sign: int, opts: dict) -> dict:
     pcd, pts, bad = _read_positions(src, opts["invalid"])
     with np.load(Path(opts["work"]) / f"{me['key']}.npz") as z:
         normals = np.full((len(pts), 3), np.nan)
-        normals[~bad] = sign * z["normals"]
+        normals[~bad] = np.asarray(signs, dtype=np.float64)[z["component"]][:, None] * z["normals"]
         conf = np.full(len(pts), np.nan)
         conf[~bad] = z["confidence"]
     dst = Path(opts["out"]) / src.name
@@ -396,7 +446,7 @@ def _write_task(i: int, tiles: list[dict], sign: int, opts: dict) -> dict:
             pcd.point["ocmg_confidence"] = o3d.core.Tensor(conf.astype(np.float32)[:, None])
         write_cloud(tmp, pcd, layout=pcd_layout(src) if src.suffix.lower() == ".pcd" else None)
     os.replace(tmp, dst)
-    _atomic_text(dst.with_name(dst.name + _SIDECAR), json.dumps({"key": me["key"], "sign": sign,
+    _atomic_text(dst.with_name(dst.name + _SIDECAR), json.dumps({"key": me["key"], "signs": list(signs),
                                                                   "input_sha256": me["sha256"]}))
     return {"i": i, "seconds": time.perf_counter() - t0, "peak_rss_gb": _peak_rss_gb()}
 
@@ -657,7 +707,7 @@ def _run(client, files: list[Path], opts: dict, settings: str, k: int, progress:
         results, edges, signs = {}, 0, np.ones(0, int)
     for name, err in failed.items():
         results[name] = TileResult(name, "failed", error=err)
-    return TilesReport([results[f.name] for f in files], edges=edges, flipped=int((signs < 0).sum()),
+    return TilesReport([results[f.name] for f in files], edges=edges, flipped_parts=int((signs < 0).sum()),
                        worker_peak_rss_gb=client.run(_peak_rss_gb))
 
 
@@ -670,20 +720,19 @@ def _orient(client, tiles: list[dict], opts: dict, settings: str, progress: bool
     lo = np.min([t["lo"] for t in tiles], axis=0)
     hi = np.max([t["hi"] for t in tiles], axis=0)
     out, work = Path(opts["out"]), Path(opts["work"])
-    fixed = {}
-    for i, t in enumerate(tiles):  # outputs of an earlier run with the same key are final
+    fixed = {}  # tile -> its components' signs, from an earlier run's output with the same key
+    for i, t in enumerate(tiles):
         side = out / (t["name"] + _SIDECAR)
         if side.is_file() and (out / t["name"]).is_file():
             rec = json.loads(side.read_text())
             if rec.get("key") == t["key"]:
-                fixed[i] = int(rec["sign"]) if (work / f"{t['key']}.npz").is_file() else 1
+                fixed[i] = list(rec["signs"]) if (work / f"{t['key']}.npz").is_file() else [1]
     opts = {**opts, "center": ((lo + hi) / 2).tolist(), "finished": [tiles[i]["name"] for i in fixed]}
-    results = {t["name"]: TileResult(t["name"], "skipped", points=t["n"], sign=fixed[i])
+    results = {t["name"]: TileResult(t["name"], "skipped", points=t["n"], sign=_tile_sign(fixed[i]))
                for i, t in enumerate(tiles) if i in fixed}
     todo = [i for i in range(len(tiles)) if i not in fixed]
-    signs = np.array([fixed.get(i, 1) for i in range(len(tiles))])
     if not todo:
-        return results, 0, signs
+        return results, 0, np.ones(0, int)
     tiles_f, opts_f = client.scatter([tiles, opts], broadcast=True)
     normals = _gather(client, {client.submit(_normals_task, i, tiles_f, nbrs[i], opts_f, pure=False,
                                              key=f"normals-{i}-{tiles[i]['key']}"): i for i in todo},
@@ -695,36 +744,56 @@ def _orient(client, tiles: list[dict], opts: dict, settings: str, progress: bool
     todo = [i for i in todo if "error" not in normals[i]]
     votes_res = _gather(client, {client.submit(_votes_task, i, tiles_f, opts_f, pure=False): i for i in todo},
                         "votes", progress)
-    votes, no_stats = {}, {"sensor": True, "area": 0.0, "vector_area": [0.0, 0.0, 0.0], "volume": 0.0}
-    stats = [no_stats] * len(tiles)
+    # one sign variable per (tile, component)
+    n_comp = {i: len(fixed[i]) for i in fixed}
+    n_comp.update({i: int(normals[i]["components"]) for i in todo})
+    offset, n_var = {}, 0
+    for i in sorted(n_comp):
+        offset[i], n_var = n_var, n_var + n_comp[i]
+    anchored = {offset[i] + c: sg for i, sgs in fixed.items() for c, sg in enumerate(sgs)}
+    stats = [{"sensor": True, "area": 0.0, "vector_area": [0.0, 0.0, 0.0], "volume": 0.0}] * n_var
+    sizes = np.zeros(n_var)
+    votes = {}
     for i, r in votes_res.items():
         if "error" in r:
             raise RuntimeError(f"tile {tiles[i]['name']}: the vote task failed: {r['error']}")
-        stats[i] = r
-        for j, (v, _) in r["votes"].items():
-            votes[(i, int(j))] = v
-    sizes = np.array([t["n_valid"] for t in tiles])
-    # a tile whose points face their sensors keeps its signs
-    anchored = {**{i: 1 for i in todo if stats[i]["sensor"]}, **fixed}
-    signs, guessed = _solve_signs(len(tiles), sizes, votes, stats, anchored)
+        for c in range(n_comp[i]):
+            v = offset[i] + c
+            stats[v] = {"sensor": r["sensor"], "area": r["area"][c], "vector_area": r["vector_area"][c],
+                        "volume": r["volume"][c]}
+            sizes[v] = r["size"][c]
+            if r["sensor"]:  # points that face their sensors keep their signs
+                anchored[v] = 1
+        for c_i, j, c_j, dot in r["votes"]:
+            if j in offset and c_j < n_comp[j]:
+                key = (offset[i] + c_i, offset[j] + c_j)
+                votes[key] = votes.get(key, 0.0) + dot
+    signs, guessed = _solve_signs(n_var, sizes, votes, stats, anchored)
     if guessed:
         import warnings
 
         from .viewpoint import OrientationWarning
 
-        warnings.warn(f"{guessed} of {len(tiles)} tiles form open surfaces without a sensor: their signs are "
+        warnings.warn(f"{guessed} of {n_var} tile parts form open surfaces without a sensor: their signs are "
                       "consistent across tiles, but the global sign is a guess (give viewpoint= or airborne=True)",
                       OrientationWarning, stacklevel=4)
-    writes = _gather(client, {client.submit(_write_task, i, tiles_f, int(signs[i]), opts_f, pure=False): i
+    tile_signs = {i: [int(x) for x in signs[offset[i]:offset[i] + n_comp[i]]] for i in n_comp}
+    writes = _gather(client, {client.submit(_write_task, i, tiles_f, tile_signs[i], opts_f, pure=False): i
                               for i in todo}, "write tiles", progress)
     for i in todo:
         t, r, w = tiles[i], normals[i], writes[i]
         results[t["name"]] = (TileResult(t["name"], "failed", points=t["n"], error=w["error"]) if "error" in w
-                              else TileResult(t["name"], "written", points=t["n"], sign=int(signs[i]),
+                              else TileResult(t["name"], "written", points=t["n"], sign=_tile_sign(tile_signs[i]),
                                               seconds=r["seconds"] + w["seconds"],
                                               peak_rss_gb=max(r["peak_rss_gb"], w["peak_rss_gb"]),
-                                              halo_points=r["halo_points"], reused=r["cached"]))
+                                              halo_points=r["halo_points"], reused=r["cached"],
+                                              components=n_comp[i]))
     return results, len({(min(a, b), max(a, b)) for a, b in votes}), signs
+
+
+def _tile_sign(signs: list[int]) -> int:
+    """+1 or -1 when every component of a tile got that sign, 0 when they differ."""
+    return signs[0] if len(set(signs)) == 1 else 0
 
 
 # -------------------------------------------------------------------------------------------- splitting

@@ -473,9 +473,13 @@ class _Oriented:
 
 def _initial_normals(pts: np.ndarray, *, k: int | None = None, k_mst: int | None = None,
                      k_orient: int | None = None, sign_repair: bool = True, seed: int = 0,
-                     rays: np.ndarray | None = None, drop_isolated: bool = True) -> _Oriented:
+                     rays: np.ndarray | None = None, drop_isolated: bool = True,
+                     origin_rule: bool = True) -> _Oriented:
     """:func:`estimate_initial_normals` on validated input: points finite ``(N, 3) float64``, N >= 3,
     spanning a plane; ``rays`` ``None`` or unit ``(N, 3)`` directions toward each point's sensor.
+
+    ``origin_rule=False``: never take the origin as the sensor (a tile of a larger cloud: whether the
+    origin saw it is a question about the whole cloud).
 
     With ``drop_isolated``, isolated points (:func:`_isolated`) are left out:
     the others get the normals they would get without them, each isolated
@@ -495,7 +499,7 @@ def _initial_normals(pts: np.ndarray, *, k: int | None = None, k_mst: int | None
         iso = _isolated(uq, dist, nbrs)[inverse]
         if iso.any():
             sub = _initial_normals(pts[~iso], k=k, k_mst=k_mst, k_orient=k_orient, sign_repair=sign_repair,
-                                   seed=seed, rays=None if rays is None else rays[~iso])
+                                   seed=seed, rays=None if rays is None else rays[~iso], origin_rule=origin_rule)
             normals, guess = fill_isolated(pts, ~iso, sub.normals, sub.guess)
             out_rays = None
             if rays is not None:
@@ -573,7 +577,7 @@ def _initial_normals(pts: np.ndarray, *, k: int | None = None, k_mst: int | None
     # a cloud stored in its camera's frame: every point faces the origin, closed or not (a closed object
     # seen from outside is not one-sided, so it never passes)
     ok, stats = origin_is_sensor(uq, normals, area, label, origin=origin)
-    if ok:
+    if ok and origin_rule:
         # per point: a sensor saw it (at grazing incidence too, where a PCA normal tilted past the ray is a
         # few degrees off when flipped to face it, not 180)
         normals = face(normals, origin - uq)

@@ -243,14 +243,14 @@ def _check_options(*, mode, batch_size, flip_margin, max_tile_points, precision)
 
 def _refine_array(pts: np.ndarray, init: np.ndarray | None, rays: np.ndarray | None, *, model, mode: str,
                   batch_size: int, seed: int, flip_margin: float, max_tile_points: int | None, precision: str,
-                  progress: bool, device: str = "cpu"):
+                  progress: bool, device: str = "cpu", origin_rule: bool = True):
     """:func:`refine_normals_array` on validated input: ``pts`` finite ``(N, 3) float64`` spanning a plane,
     ``init`` None or unit ``(N, 3) float64``, ``rays`` None or unit directions toward each point's sensor,
     options checked."""
     net = _inference_net(_resolve_model(model)).to(device)
     if max_tile_points is None or len(pts) <= max_tile_points:
         return _refine_cloud(pts, init, net, mode, batch_size, seed, flip_margin, progress, precision=precision,
-                             rays=rays)
+                             rays=rays, origin_rule=origin_rule)
     from .tiling import patch_margin, process_in_tiles
 
     margin = patch_margin(pts, net.config.n_patch, seed=seed)
@@ -267,7 +267,7 @@ def _refine_array(pts: np.ndarray, init: np.ndarray | None, rays: np.ndarray | N
 
 
 def _refine_cloud(pts, init, net, mode, batch_size, seed, flip_margin, progress, *, parts: bool = False,
-                  precision: str = "float32", rays: np.ndarray | None = None):
+                  precision: str = "float32", rays: np.ndarray | None = None, origin_rule: bool = True):
     """:func:`refine_normals_array` on one validated cloud (or tile); ``init`` None or unit normals.
 
     Isolated points (:func:`ocmg_o3d.initializer.isolated_points`) are left
@@ -288,7 +288,7 @@ def _refine_cloud(pts, init, net, mode, batch_size, seed, flip_margin, progress,
         keep = ~iso
         res = _refine_cloud(pts[keep], None if init is None else init[keep], net, mode, batch_size, seed,
                             flip_margin, progress, parts=parts, precision=precision,
-                            rays=None if rays is None else rays[keep])
+                            rays=None if rays is None else rays[keep], origin_rule=origin_rule)
         res = fill_isolated(pts, keep, *res)
         if rays is not None and not parts:
             res[0][iso] = face(res[0][iso], rays[iso])
@@ -296,7 +296,7 @@ def _refine_cloud(pts, init, net, mode, batch_size, seed, flip_margin, progress,
         return res
     guess = None
     if init is None:
-        oriented = _initial_normals(pts, seed=seed, rays=rays, drop_isolated=False)
+        oriented = _initial_normals(pts, seed=seed, rays=rays, drop_isolated=False, origin_rule=origin_rule)
         init, rays, guess = oriented.normals, oriented.rays, oriented.guess
     cloud = prepared_cloud(pts, init)
     cfg = net.config

@@ -42,7 +42,8 @@ if __name__ == "__main__":
     rep = refine_tiles(ply, out, n_workers=workers, tile_points=tile, progress=False)
     print(json.dumps({"seconds": rep.seconds, "client_peak_rss_gb": rep.client_peak_rss_gb,
                       "worker_peak_rss_gb": max(rep.worker_peak_rss_gb.values()), "tiles": len(rep.tiles),
-                      "edges": rep.edges, "flipped_tiles": rep.flipped, "failed": len(rep.failed)}))
+                      "edges": rep.edges, "flipped_parts": rep.flipped_parts,
+                      "components": sum(t.components for t in rep.tiles), "failed": len(rep.failed)}))
 """
 
 SINGLE = r"""

@@ -361,3 +361,29 @@ def test_split_las_streams_and_keeps_the_header(tmp_path, scheduler):
         up = 100 * (np.einsum("ij,ij->i", n, truth[idx]) > 0).mean()
         assert up == 100.0, f"{t.name}: {up:.3f} % up (airborne from the header)"
         assert np.array_equal(np.asarray(out.intensity), idx % 4000)
+
+
+def test_tiles_around_the_origin_are_not_taken_as_seen_from_it(tmp_path, scheduler):
+    """Pieces of a torus centred on the origin pass the 'seen from the origin' check one by one, and facing
+    the origin turned 12 % of such tiles inward (53 % of a 2M-point torus was wrong). Tiles never take the
+    origin as their sensor; stitched, the closed torus comes out outward."""
+    import warnings
+
+    pts, truth = _torus(200_000, seed=2)
+    src = tmp_path / "torus.ply"
+    oc.write_cloud(src, _cloud(pts))
+    files = oc.split_cloud(src, tmp_path / "split", tile_points=25_000, progress=False)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", oc.OrientationWarning)
+        alone = [oc.estimate_initial_normals(oc.read_cloud(f).point.positions.numpy(), return_info=True)[1]
+                 for f in files[:2]]
+    assert any(info.orientation == "origin" for info in alone), "no tile passes the origin check: tests nothing"
+    rep = oc.refine_tiles(src, tmp_path / "out", scheduler=scheduler, method="init", tile_points=25_000,
+                          progress=False)
+    assert not rep.failed and len(rep.tiles) == len(files), rep
+    normals = np.full((len(pts), 3), np.nan)
+    for t in rep.tiles:
+        c = oc.read_cloud(tmp_path / "out" / t.name)
+        normals[c.point["source_index"].numpy().reshape(-1).astype(np.int64)] = c.point.normals.numpy()
+    outward = 100 * (np.einsum("ij,ij->i", normals, truth) > 0).mean()
+    assert outward >= 99.9, f"only {outward:.3f} % of the torus outward"
