@@ -332,7 +332,7 @@ def _read_pcd(src: Path):
         counts = [int(x) for x in h.get("COUNT", " ".join("1" * len(names))).split()]
         n = int(h["POINTS"]) if "POINTS" in h else int(h["WIDTH"]) * int(h.get("HEIGHT", "1"))
         kinds = {"F": "f", "I": "i", "U": "u"}
-        dtype = np.dtype([(nm if c == 1 else nm, ("<" + kinds[t] + str(z)), (c,) if c > 1 else ())
+        dtype = np.dtype([(nm, "<" + kinds[t] + str(z), (c,) if c > 1 else ())
                           for nm, z, t, c in zip(names, sizes, types, counts)])
     except (KeyError, ValueError) as exc:
         raise ValueError(f"{src}: malformed PCD header ({exc})") from exc

@@ -661,15 +661,13 @@ def refine_tiles(inputs, out_dir, *, scheduler: str | None = None, n_workers: in
     report.seconds = time.perf_counter() - t_start
     report.client_peak_rss_gb = _peak_rss_gb()
     _atomic_text(out / "report.json", report.to_json())
-    if not report.failed and not keep_work:
-        import shutil
-
+    if not report.failed and not keep_work:  # the split tiles stay: a re-run's keys hash them
         split = work / "split"
         for p in work.iterdir():
             if p != split:
                 p.unlink()
         if not split.exists():
-            shutil.rmtree(work)
+            work.rmdir()
     return report
 
 

@@ -123,7 +123,7 @@ def test_open_surface_signs_consistent_across_every_border(tmp_path, scheduler):
     assert up == 100.0, f"airborne: {up:.3f} % facing up, not all"
 
 
-def test_stitching_flips_a_tile_given_the_wrong_way(tmp_path):
+def test_stitching_flips_a_tile_given_the_wrong_way():
     """The sign solve on its own: a chain of 4 tiles whose overlaps say 'tile 2 is reversed'."""
     from ocmg_o3d.distributed import _solve_signs
 
