@@ -329,9 +329,17 @@ def _train(a) -> int:
     if a.data.startswith("pcpnet:") and val_names:
         clouds = [c for c in clouds if c.name.split("/")[0] not in set(val_names)]
     val = training.load_training_clouds(a.data, names=val_names, **common) if val_names else []
+    if a.scan_views or a.scan_merged:  # virtual scans of the same meshes, split the same way
+        if a.data.startswith("pcpnet:"):
+            raise ValueError("--scan-views/--scan-merged need meshes; --data pcpnet:... has none")
+        scan_opts = dict(views=a.scan_views, merged=a.scan_merged, max_points=a.scan_points, seed=a.seed,
+                         cache_dir=a.cache)
+        clouds += training.load_scan_clouds(a.data, names=train_names, **scan_opts)
+        if val_names:
+            val += training.load_scan_clouds(a.data, names=val_names, **scan_opts)
     st = training.TrainSettings(config=a.config, steps=a.steps, batch_size=a.batch_size, lr=a.lr, seed=a.seed,
                                 checkpoint_minutes=a.checkpoint_minutes, val_every=a.val_every, device=a.device,
-                                init_signs=a.init_signs, targets=a.targets)
+                                init_signs=a.init_signs, targets=a.targets, init_from=a.init_from)
     print(f"training {a.config} on {len(clouds)} clouds, validating on {len(val)} "
           f"({', '.join(val_names) or 'none'}); settings {asdict(st)}", flush=True)
     res = training.train(clouds, a.out, st, val_clouds=val, resume=a.resume, max_minutes=a.max_minutes)
@@ -342,8 +350,9 @@ def _train(a) -> int:
 def _ship_model(a) -> int:
     from .net.ship import ship_run
 
-    target = ship_run(a.run, a.dest)
-    print(f"shipped {target}, card {target.parent / 'README.md'}")
+    target = ship_run(a.run, a.dest, name=a.name)
+    card = "README.md" if a.name == "default" else f"README_{a.name}.md"
+    print(f"shipped {target}, card {target.parent / card}")
     return 0
 
 
@@ -516,10 +525,19 @@ def _parser() -> argparse.ArgumentParser:
                    help="random: ablation without MST initialisation (PCA directions, seeded random signs)")
     t.add_argument("--targets", default="cnd", choices=["cnd", "annotated"],
                    help="annotated: ablation without the CND-modified loss (each point's own annotated normal)")
+    t.add_argument("--scan-views", type=int, default=0,
+                   help="also train on this many virtual single-view depth scans per mesh (default 0)")
+    t.add_argument("--scan-merged", type=int, default=0,
+                   help="and this many merged three-view scans per mesh (default 0)")
+    t.add_argument("--scan-points", type=int, default=50_000, help="points per virtual scan at most")
+    t.add_argument("--init-from", default="",
+                   help="fine-tune: start a fresh run from these weights (.safetensors of the same --config)")
     t.set_defaults(func=_train)
     sm = sub.add_parser("ship-model", help="copy a finished training run's weights into the package, with a card")
     sm.add_argument("run", help="training output folder (holds model.safetensors, log.jsonl, COMMAND)")
     sm.add_argument("--dest", default=None, help="weights folder (default: the package's ocmg_o3d/weights)")
+    sm.add_argument("--name", default="default", choices=["default", "scans"],
+                    help="which shipped model the run becomes (default: the default model)")
     sm.set_defaults(func=_ship_model)
     g = sub.add_parser("gallery", help="render result pictures headless (OffscreenRenderer)")
     g.add_argument("--out", default="gallery")

@@ -520,10 +520,12 @@ def _settings_key(opts: dict) -> dict:
 
 
 def _model_id(model) -> str:
-    if model is None:
-        from .refine import shipped_weights_path
+    from .refine import SHIPPED_MODELS, shipped_weights_path
 
+    if model is None:
         return "shipped:" + _sha256(shipped_weights_path())
+    if isinstance(model, str) and model in SHIPPED_MODELS:
+        return f"shipped-{model}:" + _sha256(shipped_weights_path(model))
     return "file:" + _sha256(Path(model))
 
 
@@ -802,7 +804,7 @@ _PLY_TYPES = {"char": "i1", "int8": "i1", "uchar": "u1", "uint8": "u1", "short":
 
 
 def _ply_vertices(path: Path):
-    """A binary PLY's vertex records as a read-only memmap, or ``None`` for any other file."""
+    """``(offset, dtype, count)`` of a binary PLY's vertex records, or ``None`` for any other file."""
     if path.suffix.lower() != ".ply":
         return None
     with open(path, "rb") as f:
@@ -837,19 +839,25 @@ def _ply_vertices(path: Path):
     dtype = np.dtype([(n, order + t) for n, t in props])
     if not {"x", "y", "z"} <= set(dtype.names):
         return None
-    return np.memmap(path, dtype=dtype, mode="r", offset=offset, shape=(count,))
+    return offset, dtype, count
 
 
 class _Source:
-    """One cloud file read in chunks: ``kind`` ``"ply"`` (binary PLY, memory-mapped), ``"las"`` (laspy's
-    chunk iterator) or ``"whole"`` (any other format, read once); ``dtype`` of the raw records."""
+    """One cloud file read in chunks: ``kind`` ``"ply"`` (binary PLY, read chunk by chunk at its offset),
+    ``"las"`` (laspy's chunk iterator) or ``"whole"`` (any other format, read once); ``dtype`` of the raw
+    records.
+
+    PLY chunks are read into buffers of their own rather than memory-mapped: pages of a mapping stay
+    resident once touched, and the client's peak RSS grew with the file (0.57 GB splitting a 240 MB
+    10M-point PLY against 0.39 GB for 2M points, measured with the mapping)."""
 
     def __init__(self, path: Path):
         self.path = path
-        self.verts = _ply_vertices(path)
+        ply = _ply_vertices(path)
         self.las_header = None
-        if self.verts is not None:
-            self.kind, self.n, self.dtype = "ply", len(self.verts), self.verts.dtype
+        if ply is not None:
+            self.kind = "ply"
+            self.offset, self.dtype, self.n = ply
         elif path.suffix.lower() in (".las", ".laz"):
             from .cloud_io import _laspy
 
@@ -865,7 +873,7 @@ class _Source:
         """``(positions (m,3) float64, raw records or the tensor cloud, first row)``."""
         if self.kind == "ply":
             for s in range(0, self.n, chunk):
-                rec = np.asarray(self.verts[s:s + chunk])
+                rec = self._read(s, min(chunk, self.n - s))
                 yield np.stack([rec["x"], rec["y"], rec["z"]], axis=1).astype(np.float64), rec, s
         elif self.kind == "las":
             from .cloud_io import _laspy
@@ -885,13 +893,17 @@ class _Source:
 
     def sample(self, chunk: int, size: int = 1_000_000) -> np.ndarray:
         """About ``size`` evenly strided positions (the whole cloud for ``"whole"``)."""
-        if self.kind == "ply":
-            rec = np.asarray(self.verts[::max(1, self.n // size)])
-            return np.stack([rec["x"], rec["y"], rec["z"]], axis=1).astype(np.float64)
         if self.kind == "whole":
             return next(self.chunks(chunk))[0]
         step = max(1, self.n // size)
         return np.concatenate([pos[(-start) % step::step] for pos, _, start in self.chunks(chunk)])
+
+    def _read(self, start: int, count: int) -> np.ndarray:
+        rec = np.fromfile(self.path, dtype=self.dtype, count=count, offset=self.offset + start * self.dtype.itemsize)
+        if len(rec) != count:
+            raise ValueError(f"{self.path.name}: the header declares {self.n} vertices but the file ends after "
+                             f"{start + len(rec)}")
+        return rec
 
 
 def _split_tree(sample: np.ndarray, max_points: int):
@@ -946,7 +958,7 @@ def split_cloud(path, out_dir, *, tile_points: int = 250_000, chunk: int = 1_000
                 sample_points: int = 1_000_000, progress: bool = True) -> list[Path]:
     """Split one cloud file into tiles of about ``tile_points`` points, without holding it in memory.
 
-    Binary PLY is memory-mapped and LAS/LAZ read with laspy's chunk
+    Binary PLY is read in chunks at its offset and LAS/LAZ with laspy's chunk
     iterator, in ``chunk`` rows: one pass draws every ``n / sample_points``-th
     point for the median splits, a second appends each chunk's rows to their
     tiles' part files; other formats are read whole once.

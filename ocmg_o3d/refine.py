@@ -11,7 +11,7 @@ from ._validation import as_normals, as_points, as_view_rays, check_spans_plane
 from .viewpoint import face
 
 __all__ = ["refine_normals", "refine_normals_array", "select_queries", "resolve_device", "MODES", "DEVICES",
-           "NoModelError"]
+           "SHIPPED_MODELS", "NoModelError"]
 
 
 class NoModelError(RuntimeError):
@@ -21,18 +21,25 @@ class NoModelError(RuntimeError):
 #: File name of the shipped weights inside the package's ``weights`` folder.
 SHIPPED_WEIGHTS = "ocmg_cpu.safetensors"
 
+#: Shipped models by name (``model="scans"``): file names in the package's ``weights`` folder.
+#: ``default`` is the model used when ``model`` is not given; ``scans`` is it fine-tuned with
+#: virtual depth-camera scans mixed into the training data (``ocmg_o3d/weights/README_scans.md``).
+SHIPPED_MODELS = {"default": SHIPPED_WEIGHTS, "scans": "ocmg_scans.safetensors"}
 
-def shipped_weights_path() -> Path:
-    """Path of the weights that ship with the package (may be missing in a source checkout)."""
-    return Path(__file__).resolve().parent / "weights" / SHIPPED_WEIGHTS
+
+def shipped_weights_path(name: str = "default") -> Path:
+    """Path of shipped weights by name (:data:`SHIPPED_MODELS`; may be missing in a source checkout)."""
+    if name not in SHIPPED_MODELS:
+        raise ValueError(f"no shipped model named {name!r}; shipped: {', '.join(SHIPPED_MODELS)}")
+    return Path(__file__).resolve().parent / "weights" / SHIPPED_MODELS[name]
 
 
 def _resolve_model(model):
     from .net.checkpoint import load_weights
     from .net.network import OCMGNet
 
-    if model is None:
-        path = shipped_weights_path()
+    if model is None or (isinstance(model, str) and model in SHIPPED_MODELS):
+        path = shipped_weights_path(model or "default")
         if not path.is_file():
             raise NoModelError(
                 f"no shipped weights at {path}; pass model=<OCMGNet> or model=<path to .safetensors>, "
@@ -134,9 +141,11 @@ def refine_normals_array(points, *, viewpoint=None, init=None, model=None, mode:
     init : array_like, shape (N, 3), optional
         Initial oriented normals from any method; default: the data-driven
         PCA + MST initialiser. NaN, Inf or zero rows raise ``ValueError``.
-    model : OCMGNet or path, optional
-        Default: the shipped CPU model. Not modified (inference runs on an
-        eval-mode copy with BatchNorm folded into the preceding layers).
+    model : OCMGNet, str or path, optional
+        Default: the shipped CPU model. A name in :data:`SHIPPED_MODELS`
+        (``"scans"``: fine-tuned with virtual depth scans) or a weights file.
+        Not modified (inference runs on an eval-mode copy with BatchNorm
+        folded into the preceding layers).
     mode : {"fast", "balanced", "accurate"}, default "fast"
         For a patch-to-patch model, how many query patches to run:
         ``fast`` spaces queries one kept-neighbourhood apart (about
@@ -436,8 +445,9 @@ def refine_normals(pcd, *, viewpoint=None, init=None, model=None, mode: str = "f
     init : ndarray (N, 3) or "cloud", optional
         Initial normals: an array, ``"cloud"`` to use the normals stored on
         ``pcd``, or ``None`` for the built-in PCA + MST initialiser.
-    model : OCMGNet or path, optional
-        Default: the shipped CPU model (``ocmg_o3d/weights``).
+    model : OCMGNet, str or path, optional
+        Default: the shipped CPU model (``ocmg_o3d/weights``); ``"scans"`` or
+        another name in :data:`SHIPPED_MODELS`, or a weights file.
     mode, batch_size, seed, max_tile_points, precision, device, progress
         See :func:`refine_normals_array`.
     return_confidence : bool, default False

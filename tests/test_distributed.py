@@ -286,6 +286,11 @@ def test_split_one_file_out_of_core(tmp_path):
                              progress=False)
     sizes = [len(oc.read_cloud(f).point.positions) for f in sampled]
     assert sum(sizes) == len(pts) and max(sizes) <= 8_000 * 1.25 and len(sizes) >= 4, sizes
+    # a PLY cut short (a copy that did not finish) is named, not split into fewer points
+    cut = tmp_path / "cut.ply"
+    cut.write_bytes(src.read_bytes()[:-1000])
+    with pytest.raises(ValueError, match="declares 30000 vertices but the file ends"):
+        oc.split_cloud(cut, tmp_path / "split4", tile_points=8_000, chunk=7_000, progress=False)
 
 
 def test_options_checked_before_any_cluster(tmp_path):

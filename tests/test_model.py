@@ -10,7 +10,7 @@ from ocmg_o3d.eval import metrics, protocol
 from ocmg_o3d.net.checkpoint import load_weights, sha256_of
 from ocmg_o3d.initializer import estimate_initial_normals
 from ocmg_o3d.net.network import CPU_P2P_RES
-from ocmg_o3d.refine import refine_normals_array, shipped_weights_path
+from ocmg_o3d.refine import SHIPPED_MODELS, refine_normals_array, shipped_weights_path
 
 
 def test_shipped_weights_load_strictly_and_hash_matches():
@@ -21,6 +21,23 @@ def test_shipped_weights_load_strictly_and_hash_matches():
     assert sha256_of(path) == recorded
     net = load_weights(path, config=CPU_P2P_RES)  # strict: hash, config, every tensor
     assert net.config == CPU_P2P_RES and not net.training
+
+
+@pytest.mark.parametrize("name", sorted(SHIPPED_MODELS))
+def test_every_named_model_ships_and_is_selected_by_name(name):
+    """Each shipped model loads strictly with its hash and card; ``model=NAME`` is that file's model."""
+    path = shipped_weights_path(name)
+    assert path.is_file(), f"model {name!r}: no weights at {path}"
+    assert sha256_of(path) == path.with_suffix(".sha256").read_text().split()[0], f"{name}: hash mismatch"
+    card = path.parent / ("README.md" if name == "default" else f"README_{name}.md")
+    assert card.is_file(), f"model {name!r} ships without its card {card.name}"
+    net = load_weights(path, config=CPU_P2P_RES)
+    (s,) = protocol.make_variants("torus_analytic", ("med",), n_points=3000, seed=2)
+    by_name = refine_normals_array(s.points, model=name)[0]
+    by_file = refine_normals_array(s.points, model=net)[0]
+    assert np.array_equal(by_name, by_file), f"model={name!r} is not {path.name}"
+    with pytest.raises(ValueError, match="no shipped model named 'nope'"):
+        shipped_weights_path("nope")
 
 
 def _refine_vs_init(shape: str, variant: str, n_points: int):

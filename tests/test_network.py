@@ -1,4 +1,5 @@
 """OCMG-Net modules, losses, patches, checkpoints and training (issue 3)."""
+import json
 import math
 
 import numpy as np
@@ -212,7 +213,7 @@ def test_refine_without_shipped_weights_names_the_path(tmp_path, monkeypatch):
     from ocmg_o3d import refine
 
     missing = tmp_path / "weights" / "none.safetensors"
-    monkeypatch.setattr(refine, "shipped_weights_path", lambda: missing)
+    monkeypatch.setattr(refine, "shipped_weights_path", lambda name="default": missing)
     p = np.random.default_rng(0).normal(size=(100, 3))
     with pytest.raises(NoModelError, match="no shipped weights at .*none.safetensors"):
         refine_normals(p)
@@ -415,3 +416,29 @@ def test_factored_edge_layers_match_and_refuse_training_mode():
     for i, (a, b) in enumerate(zip(ref, new)):
         worst = float((a - b).abs().max())
         assert worst <= 1e-5, f"output {i} differs by {worst:.2e} after factoring (tolerance 1e-5)"
+
+
+def test_fine_tune_starts_from_the_given_weights(tmp_path):
+    """``init_from``: a fresh run starts from those weights (lr 0 keeps every parameter), a wrong config is named."""
+    from ocmg_o3d.net import training
+
+    clouds = [_cloud(n=1500, variant="clean")[1]]
+    base = training.train(clouds, tmp_path / "base", training.TrainSettings(
+        config="cpu", steps=2, batch_size=8, clouds_per_batch=1, val_every=0, seed=1), progress=False)
+    st = training.TrainSettings(config="cpu", steps=2, batch_size=8, clouds_per_batch=1, val_every=0, lr=0.0,
+                                seed=2, init_from=base["weights"])
+    tuned = training.train(clouds, tmp_path / "tuned", st, progress=False)
+    a, b = load_weights(base["weights"]), load_weights(tuned["weights"])
+    pb = dict(b.named_parameters())
+    worst = max(float((p.detach() - pb[k].detach()).abs().max()) for k, p in a.named_parameters())
+    assert worst == 0.0, f"fine-tuned parameters moved by {worst:.2e} at lr 0"
+    scratch = training.train(clouds, tmp_path / "scratch", training.TrainSettings(
+        config="cpu", steps=2, batch_size=8, clouds_per_batch=1, val_every=0, lr=0.0, seed=2), progress=False)
+    ps = dict(load_weights(scratch["weights"]).named_parameters())
+    assert max(float((p.detach() - ps[k].detach()).abs().max()) for k, p in a.named_parameters()) > 0, "init_from had no effect"
+    meta = json.loads((tmp_path / "tuned" / "model.json").read_text())
+    assert meta["init_from_sha256"] == (tmp_path / "base" / "model.sha256").read_text().split()[0]
+    with pytest.raises(ValueError, match="config"):
+        training.train(clouds, tmp_path / "bad", training.TrainSettings(
+            config="paper", steps=1, batch_size=8, clouds_per_batch=1, val_every=0, init_from=base["weights"]),
+            progress=False)

@@ -301,3 +301,33 @@ def test_e57_scan_poses_are_the_sensors(tmp_path):
     assert facing == 100.0, f"{facing:.3f} % of the room's normals face their scanner"
     with pytest.raises(ValueError, match="E57 is read, not written"):
         oc.write_cloud(tmp_path / "x.e57", res)
+
+
+def test_scan_training_clouds_are_seeded_and_faced(tmp_path):
+    """``load_scan_clouds``: virtual scans of a mesh folder, initial normals facing their sensors, targets
+    from the noise-free hits (a sphere: each target within 3 deg of the radial direction), same seed same data."""
+    import open3d as o3d
+
+    from ocmg_o3d.net import training
+
+    o3d.io.write_triangle_mesh(str(tmp_path / "ball.ply"), o3d.geometry.TriangleMesh.create_sphere(1.0, 40))
+    kw = dict(views=2, merged=1, max_points=4000, seed=3, progress=False)
+    clouds = training.load_scan_clouds(str(tmp_path), **kw)
+    assert [c.name for c in clouds] == ["ball/scan-view0", "ball/scan-view1", "ball/scan-merged0"]
+    for c in clouds:
+        assert len(c.points) == 4000, f"{c.name}: {len(c.points)} points, asked for at most 4000 of more hits"
+        # prepare_cloud recentres the points: fit the sphere's centre (|p|^2 = 2 p.c + d, least squares)
+        a = np.c_[2 * c.points, np.ones(len(c.points))]
+        centre = np.linalg.lstsq(a, (c.points ** 2).sum(axis=1), rcond=None)[0][:3]
+        radial = (c.points - centre) / np.linalg.norm(c.points - centre, axis=1, keepdims=True)
+        off = np.degrees(np.arccos(np.clip(np.einsum("ij,ij->i", c.target, radial), -1, 1)))
+        assert np.percentile(off, 95) <= 3.0, f"{c.name}: targets {np.percentile(off, 95):.2f} deg off radial (95th)"
+        agree = float((np.einsum("ij,ij->i", c.init, c.target) > 0).mean())
+        assert agree >= 0.99, f"{c.name}: only {100 * agree:.2f} % of initial normals agree with the outward target"
+    again = training.load_scan_clouds(str(tmp_path), **kw)
+    for a, b in zip(clouds, again):
+        assert np.array_equal(a.points, b.points) and np.array_equal(a.init, b.init), f"{a.name} not reproducible"
+    other = training.load_scan_clouds(str(tmp_path), **{**kw, "seed": 4})
+    assert not np.array_equal(other[0].points, clouds[0].points), "seed did not change the scan"
+    with pytest.raises(ValueError, match="views"):
+        training.load_scan_clouds(str(tmp_path), views=0, merged=0)

@@ -21,7 +21,7 @@ from typing import Sequence
 import numpy as np
 
 __all__ = ["TrainSettings", "INIT_SIGNS", "TARGETS", "recorded_settings", "random_signs", "default_val_names",
-           "load_training_clouds", "train"]
+           "load_training_clouds", "load_scan_clouds", "train"]
 
 
 @dataclass(frozen=True)
@@ -57,6 +57,10 @@ class TrainSettings:
         Training targets: the CND-modified one (normal of the nearest clean
         point) or, for the ablation "without the CND-modified loss", each
         point's annotated normal (that of the clean point it was displaced from).
+    init_from : str
+        Fine-tune: a weights file (``.safetensors`` with its ``.sha256``) of
+        the same config that a fresh run starts from; ``""`` starts from
+        random weights. A resumed run continues from its checkpoint.
     """
 
     config: str = "cpu"
@@ -72,6 +76,7 @@ class TrainSettings:
     device: str = "cpu"
     init_signs: str = "mst"
     targets: str = "cnd"
+    init_from: str = ""
 
 
 #: Values of the :class:`TrainSettings` ablation fields.
@@ -82,10 +87,11 @@ TARGETS = ("cnd", "annotated")
 def recorded_settings(stored: dict) -> dict:
     """Settings as recorded in a checkpoint or weights record, with keys added later filled by their defaults.
 
-    Records older than the ablation switches lack ``init_signs`` and ``targets``; they were trained with
-    :class:`TrainSettings`' defaults.
+    Records older than the ablation switches lack ``init_signs`` and ``targets`` (and older than
+    fine-tuning, ``init_from``); they were trained with :class:`TrainSettings`' defaults.
     """
-    return {"init_signs": TrainSettings.init_signs, "targets": TrainSettings.targets, **stored}
+    return {"init_signs": TrainSettings.init_signs, "targets": TrainSettings.targets,
+            "init_from": TrainSettings.init_from, **stored}
 
 
 def random_signs(normals: np.ndarray, name: str, seed: int) -> np.ndarray:
@@ -173,6 +179,90 @@ def load_training_clouds(source: str, *, variants: Sequence[str], n_points: int,
         else:
             c = prepare_cloud(s.points, init, clean_points=s.clean_points, clean_normals=s.clean_normals, name=name)
         clouds.append(c)
+    return clouds
+
+
+def load_scan_clouds(source: str, *, views: int = 3, merged: int = 1, merged_views: int = 3,
+                     max_points: int | None = 50_000, seed: int = 0, names: Sequence[str] | None = None,
+                     cache_dir=None, progress: bool = True):
+    """Virtual depth-camera scans of meshes, with initial normals and CND-modified targets.
+
+    Per mesh: ``views`` single frames and ``merged`` merged scans of ``merged_views``
+    frames each, from seeded camera positions (:mod:`ocmg_o3d.eval.scans`: 640 x 480,
+    f = 525 px, Kinect noise, rays beyond 80 degrees of incidence dropped). The
+    initial normals are the initialiser's with the sensor given (each point faces
+    the camera that saw it), as a user with a scan gets them. The target of a
+    point is the normal of its nearest noise-free hit (the same rays cast without
+    noise), as for the protocol clouds.
+
+    Parameters
+    ----------
+    source : str
+        A shape-set spec of meshes for :func:`ocmg_o3d.eval.protocol.list_shapes`
+        (``train``, a mesh folder); analytic shapes have no mesh and are refused.
+    views, merged, merged_views : int
+        Scans per mesh (see above). Defaults 3, 1, 3.
+    max_points : int or None, default 50000
+        Scans with more hits are subsampled to this many (seeded).
+    seed : int, default 0
+        Seeds the camera positions, rolls, noise and subsampling. The positions are
+        drawn from a stream other than the scan benchmark's.
+    names : sequence of str, optional
+        Only these meshes.
+    cache_dir : path, optional
+        Initial normals are cached there.
+
+    Returns
+    -------
+    list of PreparedCloud
+        Named ``SHAPE/scan-view<i>`` and ``SHAPE/scan-merged<i>``.
+    """
+    if min(views, merged, merged_views) < 0 or views + merged == 0 or (merged and merged_views < 1):
+        raise ValueError(f"need views >= 0, merged >= 0 (not both 0) and merged_views >= 1; got views={views}, "
+                         f"merged={merged}, merged_views={merged_views}")
+    from tqdm import tqdm
+
+    from ..eval import protocol, scans
+    from ..initializer import estimate_initial_normals
+    from .patches import prepare_cloud
+
+    shapes = protocol.list_shapes(source, names=names)
+    clouds = []
+    bar = tqdm(total=len(shapes) * (views + merged), desc="scan clouds", disable=not progress)
+    for shape in shapes:
+        if not hasattr(shape, "arrays"):
+            raise ValueError(f"shape {shape.name!r} has no mesh to scan")
+        v, f = shape.arrays()
+        base = protocol.shape_seed(shape.name, seed) % (2 ** 31)
+        rng = np.random.default_rng([base, 0x5CA7])  # not the benchmark's stream of positions
+        pos = scans.view_positions(views + merged * merged_views, rng)
+        jobs = [(f"scan-view{i}", pos[i:i + 1]) for i in range(views)]
+        jobs += [(f"scan-merged{i}", pos[views + i * merged_views: views + (i + 1) * merged_views])
+                 for i in range(merged)]
+        for j, (kind, where) in enumerate(jobs):
+            s_seed = (base + 7919 * (j + 1)) % (2 ** 31)
+            noisy = scans.merged_scan(v, f, where, seed=s_seed, name=shape.name)
+            clean = scans.merged_scan(v, f, where, seed=s_seed, noise=False, name=shape.name)
+            pts, sens, cpts, cnrm = noisy.points, noisy.sensors, clean.points, clean.normals
+            if max_points and len(pts) > max_points:
+                idx = np.sort(np.random.default_rng(s_seed).choice(len(pts), max_points, replace=False))
+                pts, sens = pts[idx], sens[idx]
+            name = f"{shape.name}/{kind}"
+            init = None
+            path = None
+            if cache_dir is not None:
+                key = _cache_key("scan", name, max_points, seed, float(pts[:8].sum()))
+                path = Path(cache_dir) / f"{shape.name}_{kind}_{key}.npy"
+                if path.is_file():
+                    init = np.load(path)
+            if init is None:
+                init = estimate_initial_normals(pts, viewpoint=sens, seed=seed)
+                if path is not None:
+                    path.parent.mkdir(parents=True, exist_ok=True)
+                    np.save(path, init)
+            clouds.append(prepare_cloud(pts, init, clean_points=cpts, clean_normals=cnrm, name=name))
+            bar.update()
+    bar.close()
     return clouds
 
 
@@ -272,7 +362,12 @@ def train(clouds, out_dir, settings: TrainSettings, *, val_clouds=(), resume: bo
     sched = torch.optim.lr_scheduler.LambdaLR(opt, _lr_lambda(settings.steps))
     step, val = 0, {}
     ck_path = out / "checkpoint.pt"
-    if resume and ck_path.is_file():
+    resuming = resume and ck_path.is_file()
+    if settings.init_from and not resuming:
+        from .checkpoint import load_weights
+
+        net.load_state_dict(load_weights(settings.init_from, config=cfg).state_dict())
+    if resuming:
         ck = load_checkpoint(ck_path, config=cfg)
         ck["settings"] = recorded_settings(ck["settings"])
         if ck["settings"] != asdict(settings):
@@ -329,5 +424,10 @@ def train(clouds, out_dir, settings: TrainSettings, *, val_clouds=(), resume: bo
     result = {"step": step, "finished": finished, **val}
     if finished:
         result["weights"] = str(out / "model.safetensors")
-        save_weights(net.cpu(), out / "model.safetensors", extra={"settings": asdict(settings), **val})
+        extra = {"settings": asdict(settings), **val}
+        if settings.init_from:
+            from .checkpoint import sha256_of
+
+            extra["init_from_sha256"] = sha256_of(settings.init_from)
+        save_weights(net.cpu(), out / "model.safetensors", extra=extra)
     return result
