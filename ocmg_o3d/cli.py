@@ -536,8 +536,9 @@ def _parser() -> argparse.ArgumentParser:
     sm = sub.add_parser("ship-model", help="copy a finished training run's weights into the package, with a card")
     sm.add_argument("run", help="training output folder (holds model.safetensors, log.jsonl, COMMAND)")
     sm.add_argument("--dest", default=None, help="weights folder (default: the package's ocmg_o3d/weights)")
-    sm.add_argument("--name", default="default", choices=["default", "scans"],
-                    help="which shipped model the run becomes (default: the default model)")
+    sm.add_argument("--name", default="default",
+                    help="which shipped model the run becomes, a name in ocmg_o3d.refine.SHIPPED_MODELS "
+                         "(default: the default model)")
     sm.set_defaults(func=_ship_model)
     g = sub.add_parser("gallery", help="render result pictures headless (OffscreenRenderer)")
     g.add_argument("--out", default="gallery")
