@@ -123,13 +123,16 @@ def _refine(a) -> int:
     full, bad, valid, vp, layout = _scan_input(a)
     init = "cloud" if a.init == "cloud" else None
     t0 = time.perf_counter()
-    res, conf = refine_normals(valid, viewpoint=vp, init=init, model=a.model, mode=a.mode, seed=a.seed,
-                               precision=a.precision, device=a.device, return_confidence=True, progress=True)
+    res = refine_normals(valid, viewpoint=vp, init=init, model=a.model, mode=a.mode, seed=a.seed,
+                         precision=a.precision, device=a.device, return_confidence=a.save_confidence, progress=True)
     dt = time.perf_counter() - t0
-    extra = {"ocmg_confidence": conf.astype(np.float32)[:, None]} if a.save_confidence else None
+    extra, said = None, ""
+    if a.save_confidence:  # the sign heads run only for it (about a fifth of the network's time)
+        res, conf = res
+        extra = {"ocmg_confidence": conf.astype(np.float32)[:, None]}
+        said = f"; orientation confidence: median {np.median(conf):.2f}, {100 * (conf < 0.5).mean():.1f} % below 0.5"
     _write_scan(a, full, bad, res, layout, extra)
-    print(f"wrote {a.output} ({len(bad)} points, {dt:.1f} s); orientation confidence: "
-          f"median {np.median(conf):.2f}, {100 * (conf < 0.5).mean():.1f} % below 0.5")
+    print(f"wrote {a.output} ({len(bad)} points, {dt:.1f} s){said}")
     return 0
 
 

@@ -297,6 +297,8 @@ def _normals(i: int, tiles: list[dict], nbrs: list[int], opts: dict) -> dict:
         normals, conf = _tile_normals(ext, ext_rays, opts)
     n_core = len(core)
     label, stats = _components(ext, normals, n_core, np.asarray(opts["center"]))
+    if conf is None:
+        conf = np.full(len(normals), np.nan)
     arrays = {"normals": normals[:n_core], "confidence": conf[:n_core], "sensor": np.array(rays_core is not None),
               "component": label[:n_core], **stats}
     for k, (j, idx) in enumerate(zip(nbrs, halo_idx)):
@@ -312,7 +314,8 @@ def _normals(i: int, tiles: list[dict], nbrs: list[int], opts: dict) -> dict:
 
 
 def _tile_normals(ext: np.ndarray, rays: np.ndarray | None, opts: dict) -> tuple:
-    """``(normals (M,3), confidence (M,))`` of a tile plus halo, by ``opts["method"]``. The origin is never
+    """``(normals (M,3), confidence (M,) or None)`` of a tile plus halo, by ``opts["method"]`` (the refiner's
+    confidence only with ``save_confidence``: the sign heads run for nothing else). The origin is never
     taken as a tile's sensor (a tile's file frame says nothing about where its sensor was; measured: torus
     tiles around the origin passed the check and 12 % of their points turned inward)."""
     if opts["method"] == "refine":
@@ -321,7 +324,7 @@ def _tile_normals(ext: np.ndarray, rays: np.ndarray | None, opts: dict) -> tuple
         return _refine_array(ext, None, rays, model=opts["model"], mode=opts["mode"], batch_size=opts["batch_size"],
                              seed=opts["seed"], flip_margin=FLIP_MARGIN, max_tile_points=None,
                              precision="float32", progress=False, device=resolve_device(opts["device"]),
-                             origin_rule=False)
+                             origin_rule=False, confidence=opts["save_confidence"])
     from .initializer import _initial_normals
 
     res = _initial_normals(ext, seed=opts["seed"], rays=rays, origin_rule=False)
@@ -516,6 +519,7 @@ def _settings_key(opts: dict) -> dict:
     return {"version": _VERSION, "method": opts["method"], "mode": opts["mode"], "seed": opts["seed"],
             "model": opts["model_id"], "invalid": opts["invalid"], "airborne": opts["airborne"],
             "sensor_fields": opts["sensor_fields"], "batch_size": opts["batch_size"],
+            "confidence": opts["save_confidence"],
             "viewpoint": vp if vp is None or isinstance(vp, str) else np.asarray(vp, dtype=float).tolist()}
 
 

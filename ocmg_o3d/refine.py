@@ -75,7 +75,8 @@ def _inference_net(net):
     return factor_edge_layers(convs_to_matmul(fuse_batchnorm(copy.deepcopy(net).eval())))
 
 
-def select_queries(points: np.ndarray, k: int, *, seed: int = 0, tree=None) -> np.ndarray:
+def select_queries(points: np.ndarray, k: int, *, seed: int = 0, tree=None,
+                   drop_redundant: bool = False) -> np.ndarray:
     """Query points whose ``k``-nearest-neighbour sets cover the cloud.
 
     Rounds of a randomised maximal independent set: an uncovered point is
@@ -92,6 +93,11 @@ def select_queries(points: np.ndarray, k: int, *, seed: int = 0, tree=None) -> n
     seed : int, default 0
     tree : scipy.spatial.cKDTree, optional
         A tree over ``points`` (built when missing).
+    drop_redundant : bool, default False
+        Then visit the queries in a seeded random order and drop each one
+        whose ``k`` nearest points (itself included) are all in the sets of
+        other kept queries: the cover stays complete with fewer sets (on
+        100K-point noisy clouds 15-17 % fewer, on clean ones about 5 %).
 
     Returns
     -------
@@ -114,7 +120,20 @@ def select_queries(points: np.ndarray, k: int, *, seed: int = 0, tree=None) -> n
         chosen[pick] = True
         covered[pick] = True
         covered[nb[pick].ravel()] = True
-    return np.flatnonzero(chosen)
+    queries = np.flatnonzero(chosen)
+    return _drop_redundant(queries, nb, seed) if drop_redundant else queries
+
+
+def _drop_redundant(queries: np.ndarray, nb: np.ndarray, seed: int) -> np.ndarray:
+    """``queries`` less those whose neighbour sets ``nb[q]`` are covered by the others' (see :func:`select_queries`)."""
+    count = np.bincount(nb[queries].ravel(), minlength=len(nb))
+    keep = np.ones(len(queries), bool)
+    for i in np.random.default_rng([seed, 2]).permutation(len(queries)):
+        members = nb[queries[i]]
+        if count[members].min() > 1:
+            keep[i] = False
+            count[members] -= 1
+    return queries[keep]
 
 
 #: Default of ``flip_margin`` (see :func:`refine_normals_array`).
@@ -124,7 +143,8 @@ FLIP_MARGIN = 1.0
 def refine_normals_array(points, *, viewpoint=None, init=None, model=None, mode: str = "fast",
                          batch_size: int = DEFAULT_BATCH,
                          seed: int = 0, flip_margin: float = FLIP_MARGIN, max_tile_points: int | None = 500_000,
-                         precision: str = "float32", device: str = "cpu", progress: bool = False):
+                         precision: str = "float32", device: str = "cpu", return_confidence: bool = True,
+                         progress: bool = False):
     """Refine oriented normals of an ``(N, 3)`` array.
 
     Parameters
@@ -148,8 +168,9 @@ def refine_normals_array(points, *, viewpoint=None, init=None, model=None, mode:
         folded into the preceding layers).
     mode : {"fast", "balanced", "accurate"}, default "fast"
         For a patch-to-patch model, how many query patches to run:
-        ``fast`` spaces queries one kept-neighbourhood apart (about
-        ``3 N / M`` patches), ``balanced`` half that, ``accurate`` uses every
+        ``fast`` spaces queries one kept-neighbourhood apart and drops those
+        whose kept points are all kept by other patches (about ``2 N / M``
+        patches), ``balanced`` half that spacing, ``accurate`` uses every
         point as a query. Each point's normal is the rank-weighted mean of
         the predictions of all patches it is kept in, its sign the weighted
         vote of those patches' sign decisions (relative to its initial
@@ -179,6 +200,12 @@ def refine_normals_array(points, *, viewpoint=None, init=None, model=None, mode:
         stays on the CPU. A GPU gives the same normals within float
         rounding (tested where CUDA is present); ``ValueError`` naming it
         when the device is not there.
+    return_confidence : bool, default True
+        Return the orientation confidence too. ``False`` returns the normals
+        alone, and, while ``flip_margin`` is 1 (the default: signs are never
+        taken from the network), skips the network's sign heads and their
+        global subsample, whose only output the confidence is: the same
+        normals in about 20 % less time (BENCHMARKS.md section 5).
     progress : bool, default False
         Show a tqdm bar.
 
@@ -187,6 +214,7 @@ def refine_normals_array(points, *, viewpoint=None, init=None, model=None, mode:
     normals : ndarray, shape (N, 3), float64
         Refined unit normals, same order as ``points``.
     confidence : ndarray, shape (N,), float64
+        Only with ``return_confidence`` (the default).
         Orientation confidence in [0, 1]: the absolute confidence-weighted
         vote, ``|sum(w c s)| / sum(w)`` over the patches containing the point,
         with ``c = |sigmoid(phi+) - sigmoid(phi-)|`` (how decisively the sign
@@ -197,9 +225,11 @@ def refine_normals_array(points, *, viewpoint=None, init=None, model=None, mode:
                    precision=precision)
     device = resolve_device(device)
     pts = as_points(points, min_points=3)
-    return _refine_array(pts, *_validated(pts, init, viewpoint), model=model, mode=mode, batch_size=int(batch_size),
-                         seed=seed, flip_margin=float(flip_margin), max_tile_points=max_tile_points,
-                         precision=precision, progress=progress, device=device)
+    normals, conf = _refine_array(pts, *_validated(pts, init, viewpoint), model=model, mode=mode,
+                                  batch_size=int(batch_size), seed=seed, flip_margin=float(flip_margin),
+                                  max_tile_points=max_tile_points, precision=precision, progress=progress,
+                                  device=device, confidence=bool(return_confidence))
+    return (normals, conf) if return_confidence else normals
 
 
 def _validated(pts: np.ndarray, init, viewpoint) -> tuple:
@@ -252,36 +282,46 @@ def _check_options(*, mode, batch_size, flip_margin, max_tile_points, precision)
 
 def _refine_array(pts: np.ndarray, init: np.ndarray | None, rays: np.ndarray | None, *, model, mode: str,
                   batch_size: int, seed: int, flip_margin: float, max_tile_points: int | None, precision: str,
-                  progress: bool, device: str = "cpu", origin_rule: bool = True):
+                  progress: bool, device: str = "cpu", origin_rule: bool = True, confidence: bool = True):
     """:func:`refine_normals_array` on validated input: ``pts`` finite ``(N, 3) float64`` spanning a plane,
     ``init`` None or unit ``(N, 3) float64``, ``rays`` None or unit directions toward each point's sensor,
-    options checked."""
+    options checked. Returns ``(normals, confidence)``; the confidence is ``None`` when not asked for and
+    ``flip_margin >= 1`` (then the sign heads, whose only use is the confidence, do not run)."""
     net = _inference_net(_resolve_model(model)).to(device)
     if max_tile_points is None or len(pts) <= max_tile_points:
         return _refine_cloud(pts, init, net, mode, batch_size, seed, flip_margin, progress, precision=precision,
-                             rays=rays, origin_rule=origin_rule)
+                             rays=rays, origin_rule=origin_rule, confidence=confidence)
     from .tiling import patch_margin, process_in_tiles
 
     margin = patch_margin(pts, net.config.n_patch, seed=seed)
 
     def one_tile(p, idx):
-        return _refine_cloud(p, None if init is None else init[idx], net, mode, batch_size, seed, flip_margin,
-                             False, precision=precision, rays=None if rays is None else rays[idx])
+        nt, ct = _refine_cloud(p, None if init is None else init[idx], net, mode, batch_size, seed, flip_margin,
+                               False, precision=precision, rays=None if rays is None else rays[idx],
+                               confidence=confidence)
+        return nt, np.zeros(len(p)) if ct is None else ct
 
     normals, conf, _ = process_in_tiles(pts, one_tile, max_points=int(max_tile_points), margin=margin,
                                         progress=progress)
+    if not confidence and flip_margin >= 1.0:
+        conf = None
     if rays is not None:  # the border stitching flips whole tiles: a given sensor has the last word
         normals, conf = _apply_sensor(normals, conf, rays, None)
     return normals, conf
 
 
 def _refine_cloud(pts, init, net, mode, batch_size, seed, flip_margin, progress, *, parts: bool = False,
-                  precision: str = "float32", rays: np.ndarray | None = None, origin_rule: bool = True):
+                  precision: str = "float32", rays: np.ndarray | None = None, origin_rule: bool = True,
+                  confidence: bool = True):
     """:func:`refine_normals_array` on one validated cloud (or tile); ``init`` None or unit normals.
 
     Isolated points (:func:`ocmg_o3d.initializer.isolated_points`) are left
     out: the others get the normals they would get without them; each
     isolated point its nearest other point's normal, with confidence 0.
+
+    The sign heads run only when their output is used: with ``parts``, a
+    ``flip_margin`` below 1 or ``confidence``; otherwise the confidence
+    returned is ``None`` and the normals are the same.
 
     With ``parts``: ``(normals aligned with init (N,3), confidence-weighted vote (N,), confidence (N,))``
     instead, for calibrating ``flip_margin``.
@@ -297,11 +337,14 @@ def _refine_cloud(pts, init, net, mode, batch_size, seed, flip_margin, progress,
         keep = ~iso
         res = _refine_cloud(pts[keep], None if init is None else init[keep], net, mode, batch_size, seed,
                             flip_margin, progress, parts=parts, precision=precision,
-                            rays=None if rays is None else rays[keep], origin_rule=origin_rule)
-        res = fill_isolated(pts, keep, *res)
+                            rays=None if rays is None else rays[keep], origin_rule=origin_rule,
+                            confidence=confidence)
+        filled = fill_isolated(pts, keep, *(v for v in res if v is not None))
+        res = filled + (None,) * (len(res) - len(filled))  # only the confidence can be None
         if rays is not None and not parts:
             res[0][iso] = face(res[0][iso], rays[iso])
-        res[-1][iso] = 0.0
+        if res[-1] is not None:
+            res[-1][iso] = 0.0
         return res
     guess = None
     if init is None:
@@ -311,9 +354,12 @@ def _refine_cloud(pts, init, net, mode, batch_size, seed, flip_margin, progress,
     cfg = net.config
     n = len(pts)
     m = net.n_kept() if cfg.patch_to_patch else 1
+    signs = parts or confidence or flip_margin < 1.0  # else the sign heads' outputs would be unused
     frac = MODES[mode]
     if cfg.patch_to_patch and frac is not None:
-        queries = select_queries(cloud.points, max(1, int(round(m * frac))), seed=seed, tree=cloud.tree)
+        k = max(1, int(round(m * frac)))
+        # a minimal cover only where the covering sets are the kept sets (k = M): then every point keeps a prediction
+        queries = select_queries(cloud.points, k, seed=seed, tree=cloud.tree, drop_redundant=k == m)
     else:
         queries = np.arange(n)
     rng = np.random.default_rng([seed, 1])
@@ -331,10 +377,10 @@ def _refine_cloud(pts, init, net, mode, batch_size, seed, flip_margin, progress,
         autocast = torch.autocast(dev.type, dtype=torch.bfloat16, enabled=precision == "bfloat16")
         with torch.inference_mode(), autocast:
             out = net(*(None if x is None else torch.from_numpy(x).to(dev)
-                        for x in (b["patch"], b["sample"], b["init"], b.get("point_init"))))
-            c_q = (torch.sigmoid(out["logit_pos"]) - torch.sigmoid(out["logit_neg"])).abs()
+                        for x in (b["patch"], b.get("sample"), b["init"], b.get("point_init"))))
+            c_q = (torch.sigmoid(out["logit_pos"]) - torch.sigmoid(out["logit_neg"])).abs() if signs else None
             # double(): bf16 -> f64
-            return (out["normal"].double().cpu().numpy(), c_q.double().cpu().numpy(),
+            return (out["normal"].double().cpu().numpy(), None if c_q is None else c_q.double().cpu().numpy(),
                     out["point_normals"].double().cpu().numpy() if cfg.patch_to_patch else None)
 
     pending = []  # (index, weights...) of batches not yet added: one bincount per flush, not per batch
@@ -362,6 +408,8 @@ def _refine_cloud(pts, init, net, mode, batch_size, seed, flip_margin, progress,
             idx, pn, w = q[:, None], n_q[:, None, :], np.ones((len(q), 1))
         # align every prediction with its point's initial normal, then accumulate
         side = np.where((pn * init[idx]).sum(axis=2) < 0, -1.0, 1.0)
+        if c_q is None:  # no sign heads: nothing to vote
+            c_q = np.zeros(len(q))
         pending.append((idx.ravel(), (pn * (w * side)[:, :, None]).reshape(-1, 3), w.ravel(),
                         (w * (flip_q * c_q)[:, None]).ravel(), (w * c_q[:, None]).ravel()))
         if len(pending) >= 64:
@@ -382,7 +430,8 @@ def _refine_cloud(pts, init, net, mode, batch_size, seed, flip_margin, progress,
                 inflight = []
                 for i, s in enumerate(starts):
                     q = queries[s: s + int(batch_size)]
-                    b = build_batch(cloud, q, cfg.n_patch, cfg.n_sample, rng=rng, n_point_init=net.n_point_init())
+                    b = build_batch(cloud, q, cfg.n_patch, cfg.n_sample if signs else 0, rng=rng,
+                                    n_point_init=net.n_point_init())
                     inflight.append((q, b, ex.submit(forward, b)))
                     last = i == len(starts) - 1
                     while inflight and (len(inflight) > 2 * workers or last):
@@ -406,7 +455,7 @@ def _refine_cloud(pts, init, net, mode, batch_size, seed, flip_margin, progress,
         return acc / norm[:, None], vote, conf_acc / wsum
     sign = np.where(vote < -flip_margin, -1.0, 1.0)
     normals = acc / norm[:, None] * sign[:, None]
-    conf = np.clip(np.abs(vote), 0.0, 1.0)
+    conf = np.clip(np.abs(vote), 0.0, 1.0) if signs and confidence else None
     return _apply_sensor(normals, conf, rays, guess)
 
 
@@ -417,11 +466,16 @@ GRAZING_DEG = 10.0
 GUESS_CONFIDENCE = 0.5
 
 
-def _apply_sensor(normals: np.ndarray, conf: np.ndarray, rays: np.ndarray | None, guess: np.ndarray | None):
+def _apply_sensor(normals: np.ndarray, conf: np.ndarray | None, rays: np.ndarray | None,
+                  guess: np.ndarray | None):
     """Sensor rules on refined normals: faced points (non-zero ``rays``) face their sensor, their confidence
-    from how far from grazing they are; points whose global sign is a guess get confidence <= 0.5."""
+    from how far from grazing they are; points whose global sign is a guess get confidence <= 0.5.
+    ``conf`` None (not computed) stays None."""
     if rays is not None:  # rows of zeros (no sensor decided that point) leave it as it is
         normals = face(normals, rays)
+    if conf is None:
+        return normals, None
+    if rays is not None:
         faced = np.linalg.norm(rays, axis=1) > 0
         cos = np.abs(np.einsum("ij,ij->i", normals, rays))
         conf = np.where(faced, np.clip(cos / np.sin(np.radians(GRAZING_DEG)), 0.0, 1.0), conf)
@@ -451,7 +505,9 @@ def refine_normals(pcd, *, viewpoint=None, init=None, model=None, mode: str = "f
     mode, batch_size, seed, max_tile_points, precision, device, progress
         See :func:`refine_normals_array`.
     return_confidence : bool, default False
-        Also return the per-point orientation confidence ``(N,) float64``.
+        Also return the per-point orientation confidence ``(N,) float64``
+        (see :func:`refine_normals_array`; without it the network's sign
+        heads do not run, which changes no normal).
 
     Returns
     -------
@@ -475,6 +531,6 @@ def refine_normals(pcd, *, viewpoint=None, init=None, model=None, mode: str = "f
     normals, conf = _refine_array(pts, *_validated(pts, init, viewpoint), model=model, mode=mode,
                                   batch_size=int(batch_size), seed=seed, flip_margin=FLIP_MARGIN,
                                   max_tile_points=max_tile_points, precision=precision, progress=progress,
-                                  device=device)
+                                  device=device, confidence=bool(return_confidence))
     out = with_normals(pcd, normals)
     return (out, conf) if return_confidence else out

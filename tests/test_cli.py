@@ -86,7 +86,7 @@ def test_refine_command_keeps_points_and_orients_a_ball(tmp_path):
     o3d.io.write_point_cloud(str(src), o3d.geometry.PointCloud(o3d.utility.Vector3dVector(p)))
     r = run("refine", str(src), str(tmp_path / "out.ply"))
     assert r.returncode == 0, r.stderr[-3000:]
-    assert "orientation confidence" in r.stdout
+    assert "orientation confidence" not in r.stdout  # computed (by the sign heads) only when asked for
     out = o3d.io.read_point_cloud(str(tmp_path / "out.ply"))
     assert np.array_equal(np.asarray(out.points), p)
     dots = np.einsum("ij,ij->i", np.asarray(out.normals), p)

@@ -90,6 +90,17 @@ def test_select_queries_covers_every_point(k):
         assert len(q) < 4 * len(pts) / k, f"{len(q)} queries for {len(pts)} points at k={k}"
     else:
         assert len(q) == len(pts)
+    # the minimal cover: still complete, strictly fewer sets, and no set left that the others cover
+    qm = select_queries(pts, k, seed=3, drop_redundant=True)
+    nbm = cKDTree(pts).query(pts[qm], k=k)[1].reshape(len(qm), k)
+    count = np.bincount(nbm.ravel(), minlength=len(pts))
+    assert (count > 0).all(), f"{(count == 0).sum()} points uncovered after dropping redundant queries"
+    assert set(qm) <= set(q) and np.array_equal(qm, np.sort(qm))
+    redundant = int((count[nbm].min(axis=1) > 1).sum())
+    assert redundant == 0, f"{redundant} of {len(qm)} kept queries are covered by the others"
+    if k > 1:
+        assert len(qm) < len(q), f"nothing dropped: {len(qm)} of {len(q)} queries at k={k}"
+    assert np.array_equal(qm, select_queries(pts, k, seed=3, drop_redundant=True)), "same seed, different cover"
 
 
 @pytest.mark.parametrize("mode", sorted(MODES))
@@ -223,3 +234,29 @@ def test_cuda_matches_cpu():
     assert (dots > 0).mean() >= 0.999, f"signs agree on {100 * (dots > 0).mean():.3f} %"
     worst = np.degrees(np.arccos(np.clip(np.abs(dots), 0, 1))).max()
     assert worst < 0.05, f"GPU normals differ from the CPU's by up to {worst:.4f} deg"
+
+
+def test_normals_do_not_depend_on_the_sign_heads():
+    """Without the confidence the sign heads are skipped: the same normals bit for bit (one cloud, tiled,
+    with isolated points, with a viewpoint), and the network's normal outputs equal without its subsample."""
+    rng = np.random.default_rng(5)
+    pts = np.concatenate([_sphere(3000, seed=12), [[9.0, 9.0, 9.0]]])  # one isolated point
+    for kw in ({}, {"max_tile_points": 1200}, {"viewpoint": np.zeros(3)}):
+        ref, conf = refine_normals_array(pts, **kw)
+        alone = refine_normals_array(pts, return_confidence=False, **kw)
+        assert isinstance(alone, np.ndarray) and alone.shape == ref.shape
+        worst = float(np.abs(alone - ref).max())
+        assert worst == 0.0, f"{kw}: normals changed by {worst:.2e} without the sign heads"
+        assert conf.shape == (len(pts),) and np.isfinite(conf).all()
+    torch.manual_seed(0)
+    net = OCMGNet(TINY_P2P).eval()
+    patch, sample = torch.randn(4, TINY_P2P.n_patch, 3), torch.randn(4, TINY_P2P.n_sample, 3)
+    n0 = torch.nn.functional.normalize(torch.from_numpy(rng.normal(size=(4, 3))).float(), dim=1)
+    pinit = torch.nn.functional.normalize(torch.randn(4, net.n_kept(), 3), dim=2)
+    with torch.no_grad():
+        full, bare = net(patch, sample, n0, pinit), net(patch, None, n0, pinit)
+    assert "logit_pos" in full and "logit_pos" not in bare
+    for key in ("normal_u", "point_normals", "weights"):
+        assert torch.equal(full[key], bare[key]), f"{key} depends on the subsample branch"
+    agree = (bare["normal"] * n0).sum(dim=1)
+    assert (agree >= 0).all(), f"without sign heads 'normal' must agree with n_init; dots {agree.tolist()}"

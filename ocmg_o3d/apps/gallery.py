@@ -218,8 +218,8 @@ def render_scan_gallery(scan, out_dir, *, n_points: int = 100_000, seed: int = 0
     normals = {}
     steps = [("Open3D PCA+MST k=30", lambda: get_estimator("o3d-k30").fn(p, seed)),
              ("initialiser", lambda: get_estimator("init").fn(p, seed)),
-             ("ocmg", lambda: refine_normals_array(p, model=model, seed=seed)[0]),
-             ("ocmg + viewpoint", lambda: refine_normals_array(p, viewpoint=sensor, model=model, seed=seed)[0])]
+             ("ocmg", lambda: refine_normals_array(p, model=model, seed=seed, return_confidence=False)),
+             ("ocmg + viewpoint", lambda: refine_normals_array(p, viewpoint=sensor, model=model, seed=seed, return_confidence=False))]
     for name, fn in tqdm(steps, desc="scan gallery data", disable=not progress):
         with warnings.catch_warnings():
             warnings.simplefilter("ignore")

@@ -75,7 +75,7 @@ def _ocmg(points, seed, *, mode, source, model):
     from ..refine import refine_normals_array
 
     init = None if source is None else source.fn(points, seed)
-    return refine_normals_array(points, init=init, model=model, mode=mode, seed=seed)[0]
+    return refine_normals_array(points, init=init, model=model, mode=mode, seed=seed, return_confidence=False)
 
 
 _OCMG = re.compile(r"ocmg(?:-(fast|balanced|accurate))?(?:@(.+))?")
@@ -148,7 +148,7 @@ def _run_shape(shape, estimators: Sequence[str], variants: Sequence[str], n_poin
 
                 t0 = time.perf_counter()
                 normals = refine_normals_array(sample.points, init=done[src][0], model=model,
-                                               mode=_ocmg_mode(est.name), seed=seed)[0]
+                                               mode=_ocmg_mode(est.name), seed=seed, return_confidence=False)
                 dt = time.perf_counter() - t0 + done[src][1]
             else:
                 t0 = time.perf_counter()

@@ -70,9 +70,9 @@ def _estimate(name: str, points: np.ndarray, sensors: np.ndarray, seed: int, mod
         if name == "init-vp":
             return estimate_initial_normals(points, viewpoint=vp, seed=seed)
         if name == "ocmg":
-            return refine_normals_array(points, model=model, seed=seed)[0]
+            return refine_normals_array(points, model=model, seed=seed, return_confidence=False)
         if name == "ocmg-vp":
-            return refine_normals_array(points, viewpoint=vp, model=model, seed=seed)[0]
+            return refine_normals_array(points, viewpoint=vp, model=model, seed=seed, return_confidence=False)
     raise ValueError(f"unknown scan estimator {name!r}; use {', '.join(ESTIMATORS)} or o3d-k<K>")
 
 

@@ -1,8 +1,11 @@
 """Small torch building blocks shared by the network modules.
 
 Tensors follow the channels-first convention of point networks:
-features ``(B, C, N)``, neighbour features ``(B, C, N, k)``, points
-``(B, 3, N)``, neighbour indices ``(B, N, k)`` (int64, into the last axis).
+features ``(B, C, N)``, points ``(B, 3, N)``; neighbour indices
+``(B, k, N)`` (int64, into the last axis) and neighbour features
+``(B, C, k, N)``: neighbours before points, so that max-pooling over the
+neighbours (``amax(dim=2)``) runs over contiguous rows (11x faster than over
+a last axis of ``k`` on this project's CPU, measured; the same numbers).
 """
 
 from __future__ import annotations
@@ -26,18 +29,20 @@ def knn(queries: torch.Tensor, points: torch.Tensor, k: int) -> torch.Tensor:
 
     Returns
     -------
-    Tensor, shape (B, M, k), int64
+    Tensor, shape (B, k, M), int64
+        Row ``j`` holds each query's ``j``-th nearest point (nearest first), so
+        ``idx[:, :k2]`` are the ``k2`` nearest for any ``k2 <= k``.
     """
     d = torch.cdist(queries.transpose(1, 2), points.transpose(1, 2))
-    return d.topk(min(k, points.shape[-1]), dim=-1, largest=False, sorted=True).indices
+    return d.topk(min(k, points.shape[-1]), dim=-1, largest=False, sorted=True).indices.transpose(1, 2)
 
 
 def gather(features: torch.Tensor, idx: torch.Tensor) -> torch.Tensor:
-    """Neighbour features: ``(B, C, N)`` gathered by ``(B, M, k)`` -> ``(B, C, M, k)``."""
+    """Neighbour features: ``(B, C, N)`` gathered by ``(B, k, M)`` -> ``(B, C, k, M)``."""
     b, c, _ = features.shape
-    _, m, k = idx.shape
-    flat = idx.reshape(b, 1, m * k).expand(b, c, m * k)
-    return features.gather(2, flat).reshape(b, c, m, k)
+    _, k, m = idx.shape
+    flat = idx.reshape(b, 1, k * m).expand(b, c, k * m)
+    return features.gather(2, flat).reshape(b, c, k, m)
 
 
 def _mlp(layer, norm, channels, last_act: bool) -> nn.Sequential:

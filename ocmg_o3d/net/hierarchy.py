@@ -55,13 +55,17 @@ class HierarchyLayer(nn.Module):
         w, b = pointwise_weight(self.phi7[0])
         self._factored = (w[:, :3], w[:, 3:6], w[:, 6:], b)  # W_c, W_r, W_f, b
 
-    def forward(self, p, f, g_prev, G_prev, n_next: int):
+    def forward(self, p, f, g_prev, G_prev, n_next: int, idx=None):
         """
         Parameters
         ----------
         p : Tensor (B, 3, N_h);  f : Tensor (B, C, N_h)
         g_prev : Tensor (B, C, N_h) or None;  G_prev : Tensor (B, Cg) or None
         n_next : int
+        idx : Tensor (B, k', N_h) int64, optional
+            :func:`~ocmg_o3d.net._nn.knn` of ``p`` among itself with ``k' >= k``;
+            the kept points are the first ``n_next``, so their neighbours are
+            ``idx[:, :k, :n_next]`` (searched when missing).
 
         Returns
         -------
@@ -71,7 +75,7 @@ class HierarchyLayer(nn.Module):
         if G_prev is None:
             G_prev = torch.zeros_like(G)
         p_next = p[:, :, :n_next]
-        idx = knn(p_next, p, self.k)
+        idx = knn(p_next, p, self.k) if idx is None else idx[:, :min(self.k, p.shape[-1]), :n_next]
         if self._factored is not None:
             g = self._factored_local(p, f, p_next, idx, n_next)
         else:
@@ -84,28 +88,30 @@ class HierarchyLayer(nn.Module):
 
     def _local(self, p, f, p_next, idx, n_next):
         """``maxpool(phi7(local structure))`` as the paper writes it: ``(B, C, n_next)``."""
-        rel = p_next.unsqueeze(-1) - gather(p, idx)  # p_i - p_ij
-        centre = p_next.unsqueeze(-1).expand_as(rel)
+        rel = p_next.unsqueeze(2) - gather(p, idx)  # p_i - p_ij
+        centre = p_next.unsqueeze(2).expand_as(rel)
         if self.odd:
             local = torch.cat([centre, rel, self.phi8(rel)], dim=1)
         else:
-            df = f[:, :, :n_next].unsqueeze(-1) - gather(f, idx)
+            df = f[:, :, :n_next].unsqueeze(2) - gather(f, idx)
             local = torch.cat([centre, rel, df], dim=1)
-        return self.phi7(local).amax(dim=-1)
+        return self.phi7(local).amax(dim=2)
 
     def _factored_local(self, p, f, p_next, idx, n_next):
         """:meth:`_local` of an even layer with ``phi7``'s first layer applied per point (same numbers)."""
         w_c, w_r, w_f, b = self._factored
         per_point = torch.matmul(w_r, p) + torch.matmul(w_f, f)  # W_r p_j + W_f f_j, subtracted per edge
         centre = torch.matmul(w_c, p_next) + per_point[:, :, :n_next] + b[:, None]  # (W_c + W_r) p_i + W_f f_i + b
-        pre = gather(per_point, idx).neg_().add_(centre.unsqueeze(-1))
-        return self.phi7[1:](pre).amax(dim=-1)
+        pre = gather(per_point, idx).neg_().add_(centre.unsqueeze(2))
+        return self.phi7[1:](pre).amax(dim=2)
 
 
 class HierarchicalFusion(nn.Module):
     """Stack of :class:`HierarchyLayer` with keep ratios ``ratios`` and neighbour sizes ``ks``.
 
-    ``forward(p (B,3,N), f (B,C,N))`` returns ``(p_last, f_last, [G_1, ..., G_L])``;
+    ``forward(p (B,3,N), f (B,C,N), idx=None)`` returns ``(p_last, f_last, [G_1, ..., G_L])``;
+    ``idx (B, k', N)``, the neighbours of ``p`` among itself with ``k'`` at least the first layer's ``k``,
+    saves that layer's search;
     with ``output_global`` a global vector of the last layer's output is
     appended (for branches that use only the globals, such as ``D``).
     """
@@ -123,7 +129,7 @@ class HierarchicalFusion(nn.Module):
 
     def sizes(self, n: int) -> list[int]:
         """Point counts after each layer for an input of ``n`` points."""
-        out = []
+        out, n = [], int(n)  # int(): a traced shape is a tensor
         for r in self.ratios:
             n = max(1, int(round(n * r)))
             out.append(n)
@@ -136,10 +142,11 @@ class HierarchicalFusion(nn.Module):
             n = max(1, int(round(n * float(r))))
         return n
 
-    def forward(self, p: torch.Tensor, f: torch.Tensor):
+    def forward(self, p: torch.Tensor, f: torch.Tensor, idx: torch.Tensor | None = None):
         g, G, globals_ = None, None, []
         for layer, n_next in zip(self.layers, self.sizes(p.shape[-1])):
-            p, f, g, G = layer(p, f, g, G, n_next)
+            p, f, g, G = layer(p, f, g, G, n_next, idx)
+            idx = None  # a search over the input points serves the first layer only
             globals_.append(G)
         if self.out_global is not None:
             globals_.append(self.out_global(f))

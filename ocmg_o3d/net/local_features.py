@@ -21,7 +21,7 @@ __all__ = ["EdgeBlock", "LocalFeatureExtraction", "AttentionalFeatureFusion", "M
 
 
 class EdgeBlock(nn.Module):
-    """One graph-conv block: ``(B, C_in, N)`` + neighbours ``(B, N, k)`` -> ``(B, C_out, N)``."""
+    """One graph-conv block: ``(B, C_in, N)`` + neighbours ``(B, k, N)`` -> ``(B, C_out, N)``."""
 
     def __init__(self, c_in: int, c_out: int):
         super().__init__()
@@ -43,12 +43,12 @@ class EdgeBlock(nn.Module):
         h = self.phi1(f)
         if self._factored is not None:
             wc, wn, bias, c = self._factored
-            pre = gather(torch.matmul(wn, h), idx).add_((torch.matmul(wc, h) + bias[:, None]).unsqueeze(-1))
-            return torch.relu((self.body[1:](pre[:, :c]) + pre[:, c:]).amax(dim=-1))  # relu commutes with max
+            pre = gather(torch.matmul(wn, h), idx).add_((torch.matmul(wc, h) + bias[:, None]).unsqueeze(2))
+            return torch.relu((self.body[1:](pre[:, :c]) + pre[:, c:]).amax(dim=2))  # relu commutes with max
         nb = gather(h, idx)
-        centre = h.unsqueeze(-1).expand_as(nb)
+        centre = h.unsqueeze(2).expand_as(nb)
         e = torch.cat([centre, nb, centre - nb], dim=1)
-        return torch.relu(self.body(e) + self.short(e)).amax(dim=-1)
+        return torch.relu(self.body(e) + self.short(e)).amax(dim=2)
 
 
 class LocalFeatureExtraction(nn.Module):
@@ -113,9 +113,11 @@ class MultiScaleLocalFeatures(nn.Module):
         self.out_channels = out_channels[-1]
         self.scales = tuple(scales)
 
-    def forward(self, points: torch.Tensor) -> torch.Tensor:
-        """``points (B, 3, N)`` -> ``(B, out_channels, N)``."""
-        idx = knn(points, points, max(self.scales))  # one neighbour search, sliced per scale
-        ys = [ex(points, points, idx[:, :, :ex.k]) for ex in self.extractors]
+    def forward(self, points: torch.Tensor, idx: torch.Tensor | None = None) -> torch.Tensor:
+        """``points (B, 3, N)`` -> ``(B, out_channels, N)``; ``idx (B, k, N)``: :func:`~ocmg_o3d.net._nn.knn`
+        of ``points`` among themselves with ``k >= max(scales)`` (searched when missing)."""
+        if idx is None:
+            idx = knn(points, points, max(self.scales))  # one neighbour search, sliced per scale
+        ys = [ex(points, points, idx[:, :ex.k]) for ex in self.extractors]
         y = ys[0] if self.fusion is None else self.fusion(ys[0], ys[1])
         return self.phi3(y)

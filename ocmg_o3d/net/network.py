@@ -15,7 +15,7 @@ from dataclasses import asdict, dataclass, fields, replace
 import torch
 from torch import nn
 
-from ._nn import mlp1d, mlp_fc
+from ._nn import knn, mlp1d, mlp_fc
 from .heads import (RESIDUAL_GAIN, PointNormalHead, PositionFeatureFusion, SignRefinement,
                     WeightedNormalPrediction)
 from .hierarchy import HierarchicalFusion
@@ -172,8 +172,11 @@ class OCMGNet(nn.Module):
         ----------
         patch : Tensor, shape (B, N_P, 3)
             Patch in the PCA frame, query first, sorted by distance, radius 1.
-        sample : Tensor, shape (B, N_D, 3)
-            Global subsample in the same frame and scale.
+        sample : Tensor, shape (B, N_D, 3), or None
+            Global subsample in the same frame and scale. ``None`` skips the
+            subsample branch and the sign heads (the normals do not depend on
+            them): no ``logit_pos`` / ``logit_neg`` / ``sign`` outputs, and
+            ``normal`` is ``normal_u`` agreeing with ``n_init``.
         n_init : Tensor, shape (B, 3)
             Initial oriented normal in the same frame.
         point_init : Tensor, shape (B, M, 3), optional
@@ -191,16 +194,14 @@ class OCMGNet(nn.Module):
             unit normals of the ``M`` kept points (patch frame, arbitrary sign).
         """
         p = patch.transpose(1, 2)
-        d = sample.transpose(1, 2)
         R = self.qstn(p)
         Rt = R.transpose(1, 2)
-        pr, dr = torch.bmm(Rt, p), torch.bmm(Rt, d)
-        f = self.local(pr)
-        p_last, f_last, g_p = self.hier(pr, f)
-        F_P = self.phi13(torch.cat([f_last[:, :, : self.config.code_points].amax(dim=2), *g_p], dim=1))
-        fd = self.sample_proj(self.sample_local(dr, dr))
-        _, _, g_d = self.sample_hier(dr, fd)
-        F_D = self.phi12(torch.cat(g_d, dim=1))
+        pr = torch.bmm(Rt, p)
+        c = self.config
+        # one neighbour search per point set, shared by the local features and the first hierarchy layer
+        idx_p = knn(pr, pr, max(*c.lfe_scales, c.hier_k[0]))
+        f = self.local(pr, idx_p)
+        p_last, f_last, g_p = self.hier(pr, f, idx_p)
         h = self.pff(p_last, f_last)
         weights, F_n = self.wnp(h)
         if self.residual_gain is None:
@@ -209,10 +210,17 @@ class OCMGNet(nn.Module):
             n_rot = self.wnp.normal(F_n, residual=self.residual_gain * torch.bmm(Rt, n_init.unsqueeze(-1)).squeeze(-1))
         n_u = torch.bmm(R, n_rot.unsqueeze(-1)).squeeze(-1)
         sgn = torch.where((n_u * n_init).sum(dim=1) >= 0, 1.0, -1.0).detach()
-        lp, ln = self.sign(F_n, sgn, F_P, F_D)
-        s = torch.where(lp >= ln, 1.0, -1.0)
-        out = {"normal_u": n_u, "sgn_mst": sgn, "logit_pos": lp, "logit_neg": ln, "sign": s,
-               "normal": n_u * (sgn * s).unsqueeze(1), "weights": weights, "rotation": R}
+        out = {"normal_u": n_u, "sgn_mst": sgn, "normal": n_u * sgn.unsqueeze(1), "weights": weights, "rotation": R}
+        if sample is not None:
+            F_P = self.phi13(torch.cat([f_last[:, :, : c.code_points].amax(dim=2), *g_p], dim=1))
+            dr = torch.bmm(Rt, sample.transpose(1, 2))
+            idx_d = knn(dr, dr, max(c.sample_k, c.sample_hier_k[0]))
+            fd = self.sample_proj(self.sample_local(dr, dr, idx_d[:, :c.sample_k]))
+            _, _, g_d = self.sample_hier(dr, fd, idx_d)
+            F_D = self.phi12(torch.cat(g_d, dim=1))
+            lp, ln = self.sign(F_n, sgn, F_P, F_D)
+            s = torch.where(lp >= ln, 1.0, -1.0)
+            out.update(logit_pos=lp, logit_neg=ln, sign=s, normal=n_u * (sgn * s).unsqueeze(1))
         if self.point_head is not None:
             res = None
             if self.residual_gain is not None:

@@ -129,7 +129,8 @@ def build_batch(cloud: PreparedCloud, query: np.ndarray, n_patch: int, n_sample:
     Returns
     -------
     dict of ndarray
-        ``patch (B, N_P, 3) float32``, ``sample (B, N_D, 3) float32``,
+        ``patch (B, N_P, 3) float32``, ``sample (B, N_D, 3) float32`` (not
+        there when ``n_sample`` is 0: nothing is drawn from ``rng`` then),
         ``init (B, 3) float32`` (all in the PCA frame), ``frame (B, 3, 3)
         float64`` (columns: frame axes in cloud coordinates; a frame vector
         ``v`` maps back as ``frame @ v``), ``radius (B,)``, and with
@@ -153,16 +154,17 @@ def build_batch(cloud: PreparedCloud, query: np.ndarray, n_patch: int, n_sample:
     radius = np.maximum(dist[:, -1], 1e-12 * cloud.diag)
     patch /= radius[:, None, None]
     frame = pca_frames(patch, cloud.init[q])
-    sample_idx = _draw_sample(cloud, q, n_sample, rng)
-    sample = (cloud.points[sample_idx] - cloud.points[q][:, None, :]) / cloud.diag
     out = {
         "patch": np.einsum("bki,bij->bkj", patch, frame),
-        "sample": np.einsum("bki,bij->bkj", sample, frame),
         "init": np.einsum("bi,bij->bj", cloud.init[q], frame),
         "frame": frame,
         "radius": radius,
         "index": nb,
     }
+    if n_sample > 0:
+        sample_idx = _draw_sample(cloud, q, n_sample, rng)
+        sample = (cloud.points[sample_idx] - cloud.points[q][:, None, :]) / cloud.diag
+        out["sample"] = np.einsum("bki,bij->bkj", sample, frame)
     if n_point_init:
         out["point_init"] = np.einsum("bki,bij->bkj", cloud.init[nb[:, :n_point_init]], frame)
     if with_target:
