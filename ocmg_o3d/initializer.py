@@ -444,11 +444,15 @@ def isolated_points(points: np.ndarray) -> np.ndarray:
 
 
 def fill_isolated(points: np.ndarray, keep: np.ndarray, *values: np.ndarray) -> tuple:
-    """Arrays over all points from arrays over ``points[keep]``: isolated points take their nearest kept point's row."""
+    """Arrays over all points from arrays over ``points[keep]``: isolated points take their nearest kept point's row.
+    A ``None`` value (not computed) stays ``None``."""
     _, j = cKDTree(points[keep]).query(points[~keep])
     src = np.flatnonzero(keep)[j]
     out = []
     for v in values:
+        if v is None:
+            out.append(None)
+            continue
         full = np.empty((len(points),) + v.shape[1:], dtype=v.dtype)
         full[keep] = v
         full[~keep] = full[src]

@@ -97,7 +97,7 @@ def select_queries(points: np.ndarray, k: int, *, seed: int = 0, tree=None,
         Then visit the queries in a seeded random order and drop each one
         whose ``k`` nearest points (itself included) are all in the sets of
         other kept queries: the cover stays complete with fewer sets (on
-        100K-point noisy clouds 15-17 % fewer, on clean ones about 5 %).
+        100K-point noisy clouds 12-17 % fewer, on clean ones about 5 %).
 
     Returns
     -------
@@ -205,7 +205,8 @@ def refine_normals_array(points, *, viewpoint=None, init=None, model=None, mode:
         alone, and, while ``flip_margin`` is 1 (the default: signs are never
         taken from the network), skips the network's sign heads and their
         global subsample, whose only output the confidence is: the same
-        normals in about 20 % less time (BENCHMARKS.md section 5).
+        normals, the refinement 17-27 % faster on two 100K clouds
+        (BENCHMARKS.md section 5).
     progress : bool, default False
         Show a tqdm bar.
 
@@ -285,8 +286,8 @@ def _refine_array(pts: np.ndarray, init: np.ndarray | None, rays: np.ndarray | N
                   progress: bool, device: str = "cpu", origin_rule: bool = True, confidence: bool = True):
     """:func:`refine_normals_array` on validated input: ``pts`` finite ``(N, 3) float64`` spanning a plane,
     ``init`` None or unit ``(N, 3) float64``, ``rays`` None or unit directions toward each point's sensor,
-    options checked. Returns ``(normals, confidence)``; the confidence is ``None`` when not asked for and
-    ``flip_margin >= 1`` (then the sign heads, whose only use is the confidence, do not run)."""
+    options checked. Returns ``(normals, confidence)``; the confidence is ``None`` when not asked for (and
+    then, unless ``flip_margin < 1``, the sign heads, whose only other use is flipping, do not run)."""
     net = _inference_net(_resolve_model(model)).to(device)
     if max_tile_points is None or len(pts) <= max_tile_points:
         return _refine_cloud(pts, init, net, mode, batch_size, seed, flip_margin, progress, precision=precision,
@@ -303,7 +304,7 @@ def _refine_array(pts: np.ndarray, init: np.ndarray | None, rays: np.ndarray | N
 
     normals, conf, _ = process_in_tiles(pts, one_tile, max_points=int(max_tile_points), margin=margin,
                                         progress=progress)
-    if not confidence and flip_margin >= 1.0:
+    if not confidence:
         conf = None
     if rays is not None:  # the border stitching flips whole tiles: a given sensor has the last word
         normals, conf = _apply_sensor(normals, conf, rays, None)
@@ -320,8 +321,8 @@ def _refine_cloud(pts, init, net, mode, batch_size, seed, flip_margin, progress,
     isolated point its nearest other point's normal, with confidence 0.
 
     The sign heads run only when their output is used: with ``parts``, a
-    ``flip_margin`` below 1 or ``confidence``; otherwise the confidence
-    returned is ``None`` and the normals are the same.
+    ``flip_margin`` below 1 or ``confidence``; the normals are the same
+    either way. Without ``confidence`` the confidence returned is ``None``.
 
     With ``parts``: ``(normals aligned with init (N,3), confidence-weighted vote (N,), confidence (N,))``
     instead, for calibrating ``flip_margin``.
@@ -339,8 +340,7 @@ def _refine_cloud(pts, init, net, mode, batch_size, seed, flip_margin, progress,
                             flip_margin, progress, parts=parts, precision=precision,
                             rays=None if rays is None else rays[keep], origin_rule=origin_rule,
                             confidence=confidence)
-        filled = fill_isolated(pts, keep, *(v for v in res if v is not None))
-        res = filled + (None,) * (len(res) - len(filled))  # only the confidence can be None
+        res = fill_isolated(pts, keep, *res)
         if rays is not None and not parts:
             res[0][iso] = face(res[0][iso], rays[iso])
         if res[-1] is not None:
@@ -455,7 +455,7 @@ def _refine_cloud(pts, init, net, mode, batch_size, seed, flip_margin, progress,
         return acc / norm[:, None], vote, conf_acc / wsum
     sign = np.where(vote < -flip_margin, -1.0, 1.0)
     normals = acc / norm[:, None] * sign[:, None]
-    conf = np.clip(np.abs(vote), 0.0, 1.0) if signs and confidence else None
+    conf = np.clip(np.abs(vote), 0.0, 1.0) if confidence else None
     return _apply_sensor(normals, conf, rays, guess)
 
 

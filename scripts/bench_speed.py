@@ -17,7 +17,7 @@ by round, so all rows see the same machine. Rows:
 - ``+cover``: and the minimal query cover (``drop_redundant``);
 - ``+no-sign``: and no sign heads (``return_confidence=False``): the default
   ``refine_normals``;
-- ``no-sign``: no sign heads, full cover (that change alone on this tree).
+- ``no-sign``: no sign heads, full cover (``layout`` + no sign heads, without the cover).
 
 Writes ``results.json`` (every process) and ``results.md`` (medians; angle
 between each row's normals and ``base``'s; oriented RMSE on the protocol's

@@ -91,6 +91,14 @@ def test_refine_command_keeps_points_and_orients_a_ball(tmp_path):
     assert np.array_equal(np.asarray(out.points), p)
     dots = np.einsum("ij,ij->i", np.asarray(out.normals), p)
     assert (dots > 0.99).mean() > 0.99, f"only {100 * (dots > 0.99).mean():.1f} % of the ball's normals are outward"
+    r = run("refine", str(src), str(tmp_path / "conf.ply"), "--save-confidence")
+    assert r.returncode == 0, r.stderr[-3000:]
+    assert "orientation confidence: median" in r.stdout, r.stdout
+    tc = o3d.t.io.read_point_cloud(str(tmp_path / "conf.ply"))
+    conf = tc.point["ocmg_confidence"].numpy().ravel()
+    assert conf.shape == (len(p),) and np.isfinite(conf).all() and (conf >= 0).all() and (conf <= 1).all()
+    same = np.asarray(o3d.io.read_point_cloud(str(tmp_path / "conf.ply")).normals)
+    assert np.array_equal(same, np.asarray(out.normals)), "asking for the confidence changed the normals"
     r = run("refine", str(src), str(tmp_path / "x.ply"), "--init", "cloud")
     assert r.returncode == 2 and "no normals" in r.stderr
     r = run("refine", str(src), str(tmp_path / "x.ply"), "--model", str(tmp_path / "none.safetensors"))

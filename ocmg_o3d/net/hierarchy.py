@@ -129,7 +129,7 @@ class HierarchicalFusion(nn.Module):
 
     def sizes(self, n: int) -> list[int]:
         """Point counts after each layer for an input of ``n`` points."""
-        out, n = [], int(n)  # int(): a traced shape is a tensor
+        out = []
         for r in self.ratios:
             n = max(1, int(round(n * r)))
             out.append(n)
