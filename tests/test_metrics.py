@@ -102,3 +102,43 @@ def test_ipsr_peer_orients_a_torus():
     assert err < 5.0, f"mean error {err:.2f} deg >= 5 deg"
     again = ipsr_normals(p, depth=6)
     assert np.array_equal(m, again), "same seed, different normals (the Poisson solve runs on one thread)"
+
+
+def _paraboloid(n_side=80, a=0.8, b=-0.5):
+    """Grid samples of z = a x^2 + b y^2 on [-1, 1]^2 with their exact unit normals."""
+    x, y = np.meshgrid(np.linspace(-1, 1, n_side), np.linspace(-1, 1, n_side))
+    p = np.stack([x.ravel(), y.ravel(), (a * x ** 2 + b * y ** 2).ravel()], axis=1)
+    n = np.stack([-2 * a * p[:, 0], -2 * b * p[:, 1], np.ones(len(p))], axis=1)
+    return p, n / np.linalg.norm(n, axis=1, keepdims=True)
+
+
+def test_jet_peer_converges_on_a_quadric_where_pca_is_biased():
+    """Fitted jets approach a paraboloid's exact normals as the degree grows; a plane fit (degree 1) is biased.
+
+    The height over the (tilted) PCA plane is not a polynomial, so degree 2 is not exact off the apex.
+    """
+    from ocmg_o3d.eval.jet import jet_normals
+
+    p, n = _paraboloid()
+    inner = (np.abs(p[:, :2]) < 0.8).all(axis=1)  # away from the border, where neighbourhoods are one-sided
+    rmse = {d: float(np.sqrt(np.mean(metrics.angle_errors(jet_normals(p, 60, degree=d), n,
+                                                          oriented=False)[inner] ** 2))) for d in (1, 2, 4)}
+    assert rmse[1] > 0.2, f"plane fit RMSE {rmse[1]:.3f} deg: the quadric does not test the jet"
+    assert rmse[2] < rmse[1] / 3, f"degree-2 jet RMSE {rmse[2]:.4f} deg, not a third of the plane's {rmse[1]:.4f}"
+    assert rmse[4] < 1e-3, f"degree-4 jet RMSE {rmse[4]:.2e} deg (tolerance 1e-3)"
+
+
+def test_jet_estimator_orients_a_torus_and_rejects_bad_k():
+    """``jet-k<K>`` (jet + MST, a benchmark row): consistent signs, small errors; k too small is named."""
+    from ocmg_o3d.eval import shapes
+    from ocmg_o3d.eval.bench import get_estimator
+    from ocmg_o3d.eval.jet import jet_normals
+
+    p, n = shapes.analytic_shape("torus_analytic").sample(5000, np.random.default_rng(0))
+    m = get_estimator("jet-k18").fn(p, 0)
+    err = metrics.angle_errors(m, n, oriented=True)
+    if np.median(err) > 90:  # a global flip is allowed by the protocol
+        err = 180.0 - err
+    assert np.percentile(err, 99) < 5.0, f"99th percentile error {np.percentile(err, 99):.2f} deg (tolerance 5)"
+    with pytest.raises(ValueError, match="k is 5; a degree-2 jet needs 6"):
+        jet_normals(p, 5)

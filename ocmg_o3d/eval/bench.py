@@ -6,6 +6,9 @@ Estimators are named:
 - ``o3d-pca<K>-mst<M>``: the same with separate sizes (the authors' setting is ``o3d-pca112-mst10``);
 - ``meshlab-k<K>``: MeshLab's point-cloud normals (pymeshlab ``compute_normal_for_point_clouds``, K
   neighbours: PCA with MeshLab's own consistent orientation), a normal source independent of Open3D;
+- ``jet-k<K>``: degree-2 jet fitting on K neighbours + Open3D's MST with K (:mod:`ocmg_o3d.eval.jet`),
+  CGAL's default normal pipeline (``jet_estimate_normals`` + ``mst_orient_normals``) written from its
+  description;
 - ``ipsr``: iPSR (Hou et al. 2022), iterated Poisson reconstruction from random normals
   (:mod:`ocmg_o3d.eval.ipsr`), the strongest viewpoint-free orientation method that runs on a CPU;
 - ``init``: ocmg_o3d's data-driven initialiser (:func:`ocmg_o3d.estimate_initial_normals`);
@@ -46,17 +49,30 @@ class Estimator:
     description: str
 
 
+def _o3d_mst(points: np.ndarray, normals, k_mst: int, seed: int) -> np.ndarray:
+    """Open3D's ``orient_normals_consistent_tangent_plane(k_mst)`` on a copy jittered by 1e-6 of the diagonal."""
+    import open3d as o3d
+
+    diag = float(np.linalg.norm(np.ptp(points, axis=0)))
+    jit = points + np.random.default_rng(seed).normal(scale=1e-6 * diag, size=points.shape)
+    pj = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(jit))
+    pj.normals = normals if isinstance(normals, o3d.utility.Vector3dVector) else o3d.utility.Vector3dVector(normals)
+    pj.orient_normals_consistent_tangent_plane(k_mst)
+    return np.asarray(pj.normals, dtype=np.float64).copy()
+
+
 def _o3d_pca_mst(points: np.ndarray, k_pca: int, k_mst: int, seed: int) -> np.ndarray:
     import open3d as o3d
 
     pc = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(points))
     pc.estimate_normals(o3d.geometry.KDTreeSearchParamKNN(k_pca))
-    diag = float(np.linalg.norm(np.ptp(points, axis=0)))
-    jit = points + np.random.default_rng(seed).normal(scale=1e-6 * diag, size=points.shape)
-    pj = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(jit))
-    pj.normals = pc.normals
-    pj.orient_normals_consistent_tangent_plane(k_mst)
-    return np.asarray(pj.normals, dtype=np.float64).copy()
+    return _o3d_mst(points, pc.normals, k_mst, seed)
+
+
+def _jet_mst(points: np.ndarray, k: int, seed: int) -> np.ndarray:
+    from .jet import jet_normals
+
+    return _o3d_mst(points, jet_normals(points, k), k, seed)
 
 
 def _meshlab(points: np.ndarray, k: int) -> np.ndarray:
@@ -114,6 +130,11 @@ def get_estimator(name: str, *, model=None) -> Estimator:
     if m:
         k = int(m.group(1))
         return Estimator(name, lambda p, s: _meshlab(p, k), f"MeshLab PCA k={k} + its own orientation")
+    m = re.fullmatch(r"jet-k(\d+)", name)
+    if m:
+        k = int(m.group(1))
+        return Estimator(name, lambda p, s: _jet_mst(p, k, s), f"degree-2 jet fitting k={k} + MST k={k} "
+                         "(CGAL's default pipeline, written from its description)")
     if name == "ipsr":
         from .ipsr import ipsr_normals
 
@@ -124,8 +145,8 @@ def get_estimator(name: str, *, model=None) -> Estimator:
         repair = name == "init"
         return Estimator(name, lambda p, s: estimate_initial_normals(p, sign_repair=repair, seed=s),
                          "ocmg_o3d data-driven PCA + MST initialiser" + ("" if repair else ", without sign repair"))
-    raise ValueError(f"unknown estimator {name!r}; use o3d-k<K>, o3d-pca<K>-mst<M>, meshlab-k<K>, ipsr, init, "
-                     "init-norepair, "
+    raise ValueError(f"unknown estimator {name!r}; use o3d-k<K>, o3d-pca<K>-mst<M>, meshlab-k<K>, jet-k<K>, "
+                     "ipsr, init, init-norepair, "
                      "ocmg[-fast|-balanced|-accurate] or ocmg@<estimator>")
 
 
