@@ -1,4 +1,4 @@
-"""BENCHMARKS.md section 4c: why the shipped model is neutral at med/high noise (train split only).
+"""BENCHMARKS.md section 4d: why the shipped model is neutral at med/high noise (train split only).
 
     python scripts/diagnose_neutral.py --names bunny,casting,armadillo --variants med,high
 

@@ -126,6 +126,8 @@ def test_jet_peer_converges_on_a_quadric_where_pca_is_biased():
     assert rmse[1] > 0.2, f"plane fit RMSE {rmse[1]:.3f} deg: the quadric does not test the jet"
     assert rmse[2] < rmse[1] / 3, f"degree-2 jet RMSE {rmse[2]:.4f} deg, not a third of the plane's {rmse[1]:.4f}"
     assert rmse[4] < 1e-3, f"degree-4 jet RMSE {rmse[4]:.2e} deg (tolerance 1e-3)"
+    at = np.array([5, 3000, 17])
+    assert np.array_equal(jet_normals(p, 60, at=at), jet_normals(p, 60)[at]), "at= must fit the same jets"
 
 
 def test_jet_estimator_orients_a_torus_and_rejects_bad_k():

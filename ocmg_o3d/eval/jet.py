@@ -27,7 +27,7 @@ def _monomials(u: np.ndarray, v: np.ndarray, degree: int) -> np.ndarray:
     return np.stack(cols, axis=-1)
 
 
-def jet_normals(points, k: int = 18, *, degree: int = 2, chunk: int = 20_000) -> np.ndarray:
+def jet_normals(points, k: int = 18, *, degree: int = 2, at=None, chunk: int = 20_000) -> np.ndarray:
     """Unoriented normals of osculating jets fitted to ``k`` neighbours.
 
     Parameters
@@ -38,12 +38,15 @@ def jet_normals(points, k: int = 18, *, degree: int = 2, chunk: int = 20_000) ->
         Neighbours per fit, the point itself included (CGAL's examples use 18).
     degree : {1, 2, 3, 4}, default 2
         Degree of the fitted height function; 1 is a plane (PCA-like).
+    at : array_like of int, optional
+        Indices of the points to fit at (default: every point); the fits
+        use neighbours from the whole cloud.
     chunk : int, default 20000
         Points fitted per vectorised batch (memory ``chunk * k * monomials``).
 
     Returns
     -------
-    ndarray, shape (N, 3), float64
+    ndarray, shape (N, 3) or (len(at), 3), float64
         Unit normals, sign arbitrary.
     """
     from scipy.spatial import cKDTree
@@ -58,10 +61,14 @@ def jet_normals(points, k: int = 18, *, degree: int = 2, chunk: int = 20_000) ->
         raise ValueError(f"k is {k}; a degree-{degree} jet needs {n_mono} <= k <= {len(p)} points")
     if not np.isfinite(p).all():
         raise ValueError("points has NaN or Inf coordinates")
+    idx = np.arange(len(p)) if at is None else np.asarray(at, dtype=np.int64).reshape(-1)
+    if idx.size and (idx.min() < 0 or idx.max() >= len(p)):
+        raise ValueError(f"at has indices outside [0, {len(p)})")
     tree = cKDTree(p)
-    out = np.empty_like(p)
-    for s in range(0, len(p), chunk):
-        q = np.arange(s, min(s + chunk, len(p)))
+    out = np.empty((len(idx), 3))
+    for s in range(0, len(idx), chunk):
+        rows = np.arange(s, min(s + chunk, len(idx)))
+        q = idx[rows]
         _, nb = tree.query(p[q], k=k, workers=-1)
         nbp = p[nb]                                              # (B, k, 3)
         x = nbp - nbp.mean(axis=1, keepdims=True)
@@ -76,5 +83,5 @@ def jet_normals(points, k: int = 18, *, degree: int = 2, chunk: int = 20_000) ->
         grad_u, grad_v = coef[:, 1] / scale[:, 0], coef[:, 2] / scale[:, 0]
         n_local = np.stack([np.ones(len(q)), -grad_v, -grad_u], axis=1)
         n = np.einsum("bij,bj->bi", vec, n_local)
-        out[q] = n / np.linalg.norm(n, axis=1, keepdims=True)
+        out[rows] = n / np.linalg.norm(n, axis=1, keepdims=True)
     return out

@@ -1,0 +1,112 @@
+"""BENCHMARKS.md section 4d: levers for med/high noise tried without training (train split only).
+
+    python scripts/diagnose_levers.py --names bunny,casting,armadillo,dragon --variants med,high
+
+Per cloud (100K points, seed 0), unoriented RMSE (degrees) against the protocol's targets of:
+
+- *the residual gain*: the shipped model's fast-mode refinement with its
+  learned gain ``g`` multiplied by each of ``--gain-scales`` (the normal heads
+  predict ``normalize(W F + g n_init)``; a smaller ``g`` lets the learned part
+  ``W F`` move the normal further from the initial one). Scored on every point;
+- *a dilated patch*: the query normal of the shipped model when its
+  ``n_patch`` points are every ``d``-th of the ``d * n_patch`` nearest (the
+  patch covers ``d`` times the surface at the same point count, as the
+  initialiser's PCA does at these noise levels), for each ``d`` of
+  ``--dilations``. Scored on 2,000 random queries (seed 1);
+- *jet fitting* (:mod:`ocmg_o3d.eval.jet`, degree 2) at the initialiser's own
+  ``k`` times each of ``--jet-factors``, on the same 2,000 queries: does a
+  curved fit over the initialiser's neighbourhood beat its plane fit?
+
+The initialiser's RMSE is given on both point sets.
+"""
+from __future__ import annotations
+
+import argparse
+import warnings
+
+import numpy as np
+
+
+def _rmse_u(n: np.ndarray, g: np.ndarray) -> float:
+    c = np.abs(np.einsum("ij,ij->i", n, g)).clip(0, 1)
+    return float(np.sqrt(np.mean(np.degrees(np.arccos(c)) ** 2)))
+
+
+class _DilatedTree:
+    """A KD-tree whose ``query(x, k)`` returns every ``d``-th of the ``d * k`` nearest (in distance order)."""
+
+    def __init__(self, tree, d: int):
+        self.tree, self.d = tree, d
+
+    def query(self, x, k, workers=-1):
+        dist, nb = self.tree.query(x, k=k * self.d, workers=workers)
+        return dist[:, ::self.d], nb[:, ::self.d]
+
+
+def _floats(s: str) -> list[float]:
+    return [float(x) for x in s.split(",")]
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--names", default="bunny,casting,armadillo,dragon", help="train shapes")
+    ap.add_argument("--variants", default="med,high")
+    ap.add_argument("--points", type=int, default=100_000)
+    ap.add_argument("--gain-scales", default="1,0.6,0.3,0.1")
+    ap.add_argument("--dilations", default="1,2,3,4")
+    ap.add_argument("--jet-factors", default="1,1.5,2")
+    ap.add_argument("--queries", type=int, default=2000)
+    ap.add_argument("--seed", type=int, default=0)
+    a = ap.parse_args(argv)
+    import torch
+
+    from ocmg_o3d.eval import protocol
+    from ocmg_o3d.eval.jet import jet_normals
+    from ocmg_o3d.initializer import choose_k, estimate_initial_normals, noise_statistic
+    from ocmg_o3d.net.patches import build_batch, prepared_cloud
+    from ocmg_o3d.refine import _resolve_model, refine_normals_array
+
+    warnings.simplefilter("ignore")  # open shapes warn that their global sign is a guess; unoriented here
+    net = _resolve_model(None).eval()  # a private copy: its gain is changed below, the shipped file is not
+    g0 = float(net.residual_gain.detach())
+    scales, dils, jets = _floats(a.gain_scales), [int(d) for d in _floats(a.dilations)], _floats(a.jet_factors)
+    print(f"shipped model, residual gain g = {g0:.2f}\n")
+    print("| cloud | init k | init (all) | " + " | ".join(f"gain x{s:g}" for s in scales) + " | init (queries) | "
+          + " | ".join(f"dilated d={d}" for d in dils) + " | " + " | ".join(f"jet {f:g}k" for f in jets) + " |")
+    print("|---|---|---|" + "---|" * (len(scales) + 1 + len(dils) + len(jets)))
+    for shape in protocol.list_shapes("train", names=a.names.split(",")):
+        for s in protocol.make_variants(shape, a.variants.split(","), n_points=a.points, seed=a.seed):
+            p, truth = s.points, s.normals
+            k = choose_k(noise_statistic(p, seed=a.seed), len(p))
+            init = estimate_initial_normals(p, seed=a.seed)
+            cells = [f"{s.shape} {s.variant}", str(k), f"{_rmse_u(init, truth):.2f}"]
+            for sc in scales:
+                with torch.no_grad():
+                    net.residual_gain.fill_(g0 * sc)
+                ref = refine_normals_array(p, init=init, model=net, seed=a.seed, return_confidence=False)
+                cells.append(f"{_rmse_u(ref, truth):.2f}")
+            with torch.no_grad():
+                net.residual_gain.fill_(g0)
+            q = np.random.default_rng([a.seed, 1]).choice(len(p), a.queries, replace=False)
+            cells.append(f"{_rmse_u(init[q], truth[q]):.2f}")
+            cloud = prepared_cloud(p, init)
+            tree = cloud.tree
+            for d in dils:
+                cloud.tree = _DilatedTree(tree, d)
+                b = build_batch(cloud, q, net.config.n_patch, 0, rng=np.random.default_rng(a.seed),
+                                n_point_init=net.n_point_init())
+                with torch.inference_mode():
+                    out = net(torch.from_numpy(b["patch"]), None, torch.from_numpy(b["init"]),
+                              torch.from_numpy(b["point_init"]) if "point_init" in b else None)
+                n = np.einsum("bij,bj->bi", b["frame"], out["normal"].double().numpy())
+                cells.append(f"{_rmse_u(n, truth[q]):.2f}")
+            cloud.tree = tree
+            for f in jets:
+                kj = min(int(round(f * k)), len(p))
+                cells.append(f"{_rmse_u(jet_normals(p, kj, at=q), truth[q]):.2f}")
+            print("| " + " | ".join(cells) + " |", flush=True)
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
