@@ -13,9 +13,12 @@ Per cloud (100K points, seed 0), unoriented RMSE (degrees) against the protocol'
   patch covers ``d`` times the surface at the same point count, as the
   initialiser's PCA does at these noise levels), for each ``d`` of
   ``--dilations``. Scored on 2,000 random queries (seed 1);
-- *jet fitting* (:mod:`ocmg_o3d.eval.jet`, degree 2) at the initialiser's own
-  ``k`` times each of ``--jet-factors``, on the same 2,000 queries: does a
-  curved fit over the initialiser's neighbourhood beat its plane fit?
+- *jet fitting* (:mod:`ocmg_o3d.eval.jet`, degree 2) at ``k`` times each of
+  ``--jet-factors``, on the same 2,000 queries: does a curved fit over the
+  initialiser's neighbourhood beat its plane fit? ``k`` (column ``init k``) is
+  the initialiser's rule ``choose_k(noise_statistic(points))`` applied to all
+  points; the initialiser applies it to the distinct points, which gives a
+  slightly different k where points repeat (casting med: 231 here, 229 there).
 
 The initialiser's RMSE is given on both point sets.
 """

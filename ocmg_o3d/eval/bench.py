@@ -49,14 +49,14 @@ class Estimator:
     description: str
 
 
-def _o3d_mst(points: np.ndarray, normals, k_mst: int, seed: int) -> np.ndarray:
+def _o3d_mst(points: np.ndarray, normals: np.ndarray, k_mst: int, seed: int) -> np.ndarray:
     """Open3D's ``orient_normals_consistent_tangent_plane(k_mst)`` on a copy jittered by 1e-6 of the diagonal."""
     import open3d as o3d
 
     diag = float(np.linalg.norm(np.ptp(points, axis=0)))
     jit = points + np.random.default_rng(seed).normal(scale=1e-6 * diag, size=points.shape)
     pj = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(jit))
-    pj.normals = normals if isinstance(normals, o3d.utility.Vector3dVector) else o3d.utility.Vector3dVector(normals)
+    pj.normals = o3d.utility.Vector3dVector(np.asarray(normals, dtype=np.float64))
     pj.orient_normals_consistent_tangent_plane(k_mst)
     return np.asarray(pj.normals, dtype=np.float64).copy()
 
@@ -66,7 +66,7 @@ def _o3d_pca_mst(points: np.ndarray, k_pca: int, k_mst: int, seed: int) -> np.nd
 
     pc = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(points))
     pc.estimate_normals(o3d.geometry.KDTreeSearchParamKNN(k_pca))
-    return _o3d_mst(points, pc.normals, k_mst, seed)
+    return _o3d_mst(points, np.asarray(pc.normals), k_mst, seed)
 
 
 def _jet_mst(points: np.ndarray, k: int, seed: int) -> np.ndarray:

@@ -33,7 +33,7 @@ def jet_normals(points, k: int = 18, *, degree: int = 2, at=None, chunk: int = 2
     Parameters
     ----------
     points : array_like, shape (N, 3)
-        Finite coordinates, N > ``k``.
+        Finite coordinates, at least ``k`` points.
     k : int, default 18
         Neighbours per fit, the point itself included (CGAL's examples use 18).
     degree : {1, 2, 3, 4}, default 2
@@ -54,9 +54,9 @@ def jet_normals(points, k: int = 18, *, degree: int = 2, at=None, chunk: int = 2
     p = np.asarray(points, dtype=np.float64)
     if p.ndim != 2 or p.shape[1] != 3:
         raise ValueError(f"points has shape {p.shape}; need (N, 3)")
-    n_mono = (degree + 1) * (degree + 2) // 2
     if degree not in (1, 2, 3, 4):
         raise ValueError(f"degree is {degree}; need 1, 2, 3 or 4")
+    n_mono = (degree + 1) * (degree + 2) // 2
     if k < n_mono or k > len(p):
         raise ValueError(f"k is {k}; a degree-{degree} jet needs {n_mono} <= k <= {len(p)} points")
     if not np.isfinite(p).all():

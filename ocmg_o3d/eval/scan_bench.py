@@ -15,7 +15,8 @@ Estimators (``-vp``: given the sensor position, per point for merged scans):
   scans each point is flipped toward its own sensor, which that function cannot do);
 - ``o3d-k<K>`` (unoriented reference: Open3D PCA at that k, MST-oriented);
 - ``init``, ``init-vp``, ``ocmg``, ``ocmg-vp``: this package without / with the viewpoint;
-- ``meshlab-k<K>``, ``jet-k<K>``, ``ipsr``: the viewpoint-free peers of :mod:`ocmg_o3d.eval.bench`.
+- any other name of :mod:`ocmg_o3d.eval.bench`, without the viewpoint: the peers ``meshlab-k<K>``,
+  ``jet-k<K>``, ``ipsr``.
 
 Per scan and estimator: unoriented and oriented RMSE against the hit faces' normals, facing %
 (``n . (s - p) > 0``), % of points in wrongly oriented regions larger than 1 % of the cloud, seconds.
@@ -24,7 +25,6 @@ Per scan and estimator: unoriented and oriented RMSE against the hit faces' norm
 from __future__ import annotations
 
 import json
-import re
 import time
 import warnings
 from pathlib import Path
@@ -75,12 +75,14 @@ def _estimate(name: str, points: np.ndarray, sensors: np.ndarray, seed: int, mod
             return refine_normals_array(points, model=model, seed=seed, return_confidence=False)
         if name == "ocmg-vp":
             return refine_normals_array(points, viewpoint=vp, model=model, seed=seed, return_confidence=False)
-    if re.fullmatch(r"(meshlab|jet)-k\d+|ipsr", name):  # viewpoint-free peers, as in the closed-shape benchmark
-        from .bench import get_estimator
+    from .bench import get_estimator  # any other name: a viewpoint-free estimator of the closed-shape benchmark
 
-        return get_estimator(name).fn(points, seed)
-    raise ValueError(f"unknown scan estimator {name!r}; use {', '.join(ESTIMATORS)}, o3d-k<K>, meshlab-k<K>, "
-                     "jet-k<K> or ipsr")
+    try:
+        est = get_estimator(name, model=model)
+    except ValueError:
+        raise ValueError(f"unknown scan estimator {name!r}; use {', '.join(ESTIMATORS)}, o3d-k<K>, meshlab-k<K>, "
+                         "jet-k<K>, ipsr or another name of ocmg-o3d bench") from None
+    return est.fn(points, seed)
 
 
 def _angles(n: np.ndarray, truth: np.ndarray) -> np.ndarray:
