@@ -504,8 +504,9 @@ def _parser() -> argparse.ArgumentParser:
     t = sub.add_parser("train", help="train OCMG-Net (resumable)")
     t.add_argument("--data", default="train", help="train | analytic | FOLDER[:split] | pcpnet:FOLDER:LIST")
     t.add_argument("--config", default="cpu-p2p-res",
-                   choices=["cpu-p2p-res", "cpu-p2p-res-noaug", "cpu-p2p", "cpu", "paper"],
-                   help="cpu-p2p-res-noaug: ablation without the feature-space augmentation (one sign head)")
+                   choices=["cpu-p2p-res", "cpu-p2p-res-noaug", "cpu-p2p-res-span", "cpu-p2p", "cpu", "paper"],
+                   help="cpu-p2p-res-noaug: ablation without the feature-space augmentation (one sign head); "
+                        "cpu-p2p-res-span: patches whose footprint follows the noise (patch_span 1.5)")
     t.add_argument("--out", default="runs/cpu")
     t.add_argument("--steps", type=int, default=20_000)
     t.add_argument("--batch-size", type=int, default=64)
@@ -534,7 +535,8 @@ def _parser() -> argparse.ArgumentParser:
                    help="and this many merged three-view scans per mesh (default 0)")
     t.add_argument("--scan-points", type=int, default=50_000, help="points per virtual scan at most")
     t.add_argument("--init-from", default="",
-                   help="fine-tune: start a fresh run from these weights (.safetensors of the same --config)")
+                   help="fine-tune: start a fresh run from these weights (.safetensors of the same --config, "
+                        "up to its name and patch_span)")
     t.set_defaults(func=_train)
     sm = sub.add_parser("ship-model", help="copy a finished training run's weights into the package, with a card")
     sm.add_argument("run", help="training output folder (holds model.safetensors, log.jsonl, COMMAND)")

@@ -76,7 +76,7 @@ def _inference_net(net):
 
 
 def select_queries(points: np.ndarray, k: int, *, seed: int = 0, tree=None,
-                   drop_redundant: bool = False) -> np.ndarray:
+                   drop_redundant: bool = False, dilation: int = 1) -> np.ndarray:
     """Query points whose ``k``-nearest-neighbour sets cover the cloud.
 
     Rounds of a randomised maximal independent set: an uncovered point is
@@ -98,6 +98,10 @@ def select_queries(points: np.ndarray, k: int, *, seed: int = 0, tree=None,
         whose ``k`` nearest points (itself included) are all in the sets of
         other kept queries: the cover stays complete with fewer sets (on
         100K-point noisy clouds 12-17 % fewer, on clean ones about 5 %).
+    dilation : int, default 1
+        Cover with the sets of every ``dilation``-th of the ``dilation * k``
+        nearest points instead (the points a dilated patch predicts; see
+        :func:`ocmg_o3d.net.patches.patch_dilation`).
 
     Returns
     -------
@@ -107,8 +111,9 @@ def select_queries(points: np.ndarray, k: int, *, seed: int = 0, tree=None,
 
     n = len(points)
     k = int(min(max(k, 1), n))
+    d = int(max(1, min(dilation, n // k)))
     tree = cKDTree(points) if tree is None else tree
-    nb = np.asarray(tree.query(points, k=k, workers=-1)[1]).reshape(n, k)
+    nb = np.asarray(tree.query(points, k=k * d, workers=-1)[1]).reshape(n, k * d)[:, ::d]
     prio = np.random.default_rng(seed).permutation(n).astype(np.int64)
     covered = np.zeros(n, bool)
     chosen = np.zeros(n, bool)
@@ -331,7 +336,7 @@ def _refine_cloud(pts, init, net, mode, batch_size, seed, flip_margin, progress,
     from tqdm import tqdm
 
     from .initializer import _initial_normals, fill_isolated, isolated_points
-    from .net.patches import build_batch, prepared_cloud
+    from .net.patches import build_batch, patch_dilation, prepared_cloud, with_dilation
 
     iso = isolated_points(pts)
     if iso.any():
@@ -350,8 +355,10 @@ def _refine_cloud(pts, init, net, mode, batch_size, seed, flip_margin, progress,
     if init is None:
         oriented = _initial_normals(pts, seed=seed, rays=rays, drop_isolated=False, origin_rule=origin_rule)
         init, rays, guess = oriented.normals, oriented.rays, oriented.guess
-    cloud = prepared_cloud(pts, init)
     cfg = net.config
+    cloud = prepared_cloud(pts, init)
+    if cfg.patch_span:
+        cloud = with_dilation(cloud, patch_dilation(cloud.points, cfg.n_patch, cfg.patch_span, seed=seed))
     n = len(pts)
     m = net.n_kept() if cfg.patch_to_patch else 1
     signs = parts or confidence or flip_margin < 1.0  # else the sign heads' outputs would be unused
@@ -359,7 +366,8 @@ def _refine_cloud(pts, init, net, mode, batch_size, seed, flip_margin, progress,
     if cfg.patch_to_patch and frac is not None:
         k = max(1, int(round(m * frac)))
         # a minimal cover only where the covering sets are the kept sets (k = M): then every point keeps a prediction
-        queries = select_queries(cloud.points, k, seed=seed, tree=cloud.tree, drop_redundant=k == m)
+        queries = select_queries(cloud.points, k, seed=seed, tree=cloud.tree, drop_redundant=k == m,
+                                 dilation=cloud.dilation)
     else:
         queries = np.arange(n)
     rng = np.random.default_rng([seed, 1])

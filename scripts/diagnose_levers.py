@@ -21,6 +21,13 @@ Per cloud (100K points, seed 0), unoriented RMSE (degrees) against the protocol'
   slightly different k where points repeat (casting med: 231 here, 229 there).
 
 The initialiser's RMSE is given on both point sets.
+
+With ``--pca-ks``, a second table bounds what choosing the scale could gain:
+on the same queries, Open3D-style PCA (plane of the ``k`` nearest) at each
+``k`` of the list, the best single ``k`` per cloud and the best ``k`` per
+point, both picked with the truth (oracles; the per-point minimum over
+several noisy estimates is biased low, so it overstates the headroom).
+``--skip-levers`` prints only that table.
 """
 from __future__ import annotations
 
@@ -60,7 +67,44 @@ def main(argv=None) -> int:
     ap.add_argument("--jet-factors", default="1,1.5,2")
     ap.add_argument("--queries", type=int, default=2000)
     ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--pca-ks", default="", help="e.g. 16,24,32,48,64,96,128,192,256,384,512 (second table)")
+    ap.add_argument("--skip-levers", action="store_true", help="only the --pca-ks table")
     a = ap.parse_args(argv)
+    if not a.skip_levers:
+        _levers(a)
+    if a.pca_ks:
+        _scale_headroom(a, [int(k) for k in _floats(a.pca_ks)])
+    return 0
+
+
+def _scale_headroom(a, ks: list[int]) -> None:
+    from scipy.spatial import cKDTree
+
+    from ocmg_o3d.eval import protocol
+    from ocmg_o3d.initializer import estimate_initial_normals
+
+    warnings.simplefilter("ignore")
+    print("\n| cloud | init (queries) | best single k (oracle) | best k per point (oracle) |\n|---|---|---|---|")
+    for shape in protocol.list_shapes("train", names=a.names.split(",")):
+        for s in protocol.make_variants(shape, a.variants.split(","), n_points=a.points, seed=a.seed):
+            p, truth = s.points, s.normals
+            init = estimate_initial_normals(p, seed=a.seed)
+            q = np.random.default_rng([a.seed, 1]).choice(len(p), a.queries, replace=False)
+            nb = cKDTree(p).query(p[q], k=min(max(ks), len(p)))[1]
+            err = []
+            for k in ks:
+                x = p[nb[:, :k]]
+                x = x - x.mean(axis=1, keepdims=True)
+                n = np.linalg.eigh(np.einsum("bki,bkj->bij", x, x))[1][:, :, 0]
+                err.append(np.degrees(np.arccos(np.abs(np.einsum("ij,ij->i", n, truth[q])).clip(0, 1))))
+            err = np.array(err)
+            per_k = np.sqrt((err ** 2).mean(axis=1))
+            b = int(np.argmin(per_k))
+            print(f"| {s.shape} {s.variant} | {_rmse_u(init[q], truth[q]):.2f} | {per_k[b]:.2f} (k={ks[b]}) | "
+                  f"{float(np.sqrt((err.min(axis=0) ** 2).mean())):.2f} |", flush=True)
+
+
+def _levers(a) -> None:
     import torch
 
     from ocmg_o3d.eval import protocol
@@ -108,7 +152,6 @@ def main(argv=None) -> int:
                 kj = min(int(round(f * k)), len(p))
                 cells.append(f"{_rmse_u(jet_normals(p, kj, at=q), truth[q]):.2f}")
             print("| " + " | ".join(cells) + " |", flush=True)
-    return 0
 
 
 if __name__ == "__main__":

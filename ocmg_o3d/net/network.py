@@ -22,7 +22,8 @@ from .hierarchy import HierarchicalFusion
 from .local_features import LocalFeatureExtraction, MultiScaleLocalFeatures
 from .qstn import QSTN
 
-__all__ = ["ADDED_KEYS", "OCMGConfig", "PAPER", "CPU", "CPU_P2P", "CPU_P2P_RES", "CPU_P2P_RES_NOAUG", "CONFIGS", "OCMGNet", "config_from_dict", "count_parameters"]
+__all__ = ["ADDED_KEYS", "OCMGConfig", "PAPER", "CPU", "CPU_P2P", "CPU_P2P_RES", "CPU_P2P_RES_NOAUG",
+           "CPU_P2P_RES_SPAN", "CONFIGS", "OCMGNet", "config_from_dict", "count_parameters"]
 
 
 @dataclass(frozen=True)
@@ -41,6 +42,11 @@ class OCMGConfig:
     in the normal feature space": one sign head ``phi`` on ``[F_n sgn_MST,
     F_P, F_D]`` instead of the pair ``phi+`` / ``phi-`` (``logit_neg`` is then
     ``-logit_pos``).
+    ``patch_span > 0`` makes the patch's footprint follow the noise without an
+    oracle: the ``n_patch`` points are every ``d``-th of the ``d * n_patch``
+    nearest, with ``d`` from the initialiser's neighbourhood rule on the cloud
+    (:func:`ocmg_o3d.net.patches.patch_dilation`); ``0`` is the plain nearest
+    ``n_patch``. The weights do not depend on it.
     """
 
     name: str = "paper"
@@ -69,13 +75,14 @@ class OCMGConfig:
     patch_to_patch: bool = False
     init_residual: bool = False
     sign_augment: bool = True
+    patch_span: float = 0.0
 
     def to_dict(self) -> dict:
         return {k: list(v) if isinstance(v, tuple) else v for k, v in asdict(self).items()}
 
 
 #: Config keys added after weights were first shipped, with the value that files written before them mean.
-ADDED_KEYS = {"sign_augment": True}
+ADDED_KEYS = {"sign_augment": True, "patch_span": 0.0}
 
 
 def config_from_dict(d: dict) -> OCMGConfig:
@@ -114,8 +121,13 @@ CPU_P2P_RES = replace(CPU_P2P, name="cpu-p2p-res", init_residual=True)
 #: Ablation of :data:`CPU_P2P_RES`: one sign head, no feature-space augmentation.
 CPU_P2P_RES_NOAUG = replace(CPU_P2P_RES, name="cpu-p2p-res-noaug", sign_augment=False)
 
+#: :data:`CPU_P2P_RES` whose patch footprint follows the noise (``patch_span`` 1.5: at the protocol's
+#: med / high noise, where the initialiser's rule picks k = 211-273 on 100K points, every 2nd-3rd
+#: of the nearest points; the plain patch on clean, low-noise and variable-density clouds).
+CPU_P2P_RES_SPAN = replace(CPU_P2P_RES, name="cpu-p2p-res-span", patch_span=1.5)
+
 #: Configurations by name (``ocmg-o3d train --config``).
-CONFIGS = {c.name: c for c in (PAPER, CPU, CPU_P2P, CPU_P2P_RES, CPU_P2P_RES_NOAUG)}
+CONFIGS = {c.name: c for c in (PAPER, CPU, CPU_P2P, CPU_P2P_RES, CPU_P2P_RES_NOAUG, CPU_P2P_RES_SPAN)}
 
 
 def count_parameters(model: nn.Module) -> int:

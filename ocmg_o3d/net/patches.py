@@ -3,7 +3,9 @@
 For each query ``q`` of a :class:`PreparedCloud`:
 
 - ``P``: its ``N_P`` nearest points (one KD-tree query for the whole
-  batch), centred at ``q``, sorted by distance, scaled to radius 1;
+  batch), centred at ``q``, sorted by distance, scaled to radius 1; with a
+  cloud's ``dilation`` ``d > 1``, every ``d``-th of its ``d * N_P`` nearest
+  (see :func:`patch_dilation`);
 - ``D``: ``N_D`` points of the whole cloud (the query first) drawn without
   replacement with probability falling with distance, ``w = 1 / (d + 0.05 L)``
   (``L``: the cloud's diameter about its centroid), from a pool of random points shared by the
@@ -28,7 +30,8 @@ from scipy.spatial import cKDTree
 
 from .._validation import as_normals, as_points
 
-__all__ = ["PreparedCloud", "prepare_cloud", "prepared_cloud", "pca_frames", "build_batch", "REFLECT_PROB"]
+__all__ = ["PreparedCloud", "prepare_cloud", "prepared_cloud", "pca_frames", "build_batch", "patch_dilation",
+           "with_dilation", "REFLECT_PROB"]
 
 #: Fraction of training samples reflected to simulate MST sign errors.
 REFLECT_PROB = 0.03
@@ -49,6 +52,9 @@ class PreparedCloud:
     diag : float
         Twice the largest distance from the centroid (a rotation-invariant
         diameter; the scale of ``D``).
+    dilation : int
+        Patches are every ``dilation``-th of the ``dilation * N_P`` nearest
+        points (1: the nearest ``N_P``). Set by :func:`with_dilation`.
     """
 
     points: np.ndarray = field(repr=False)
@@ -57,6 +63,7 @@ class PreparedCloud:
     tree: cKDTree | None = field(default=None, repr=False)
     diag: float = 1.0
     name: str = ""
+    dilation: int = 1
 
 
 def prepare_cloud(points, init, *, target=None, clean_points=None, clean_normals=None, name: str = "") -> PreparedCloud:
@@ -84,6 +91,45 @@ def prepared_cloud(points: np.ndarray, init: np.ndarray, *, target: np.ndarray |
     centred = points - points.mean(axis=0)
     diag = 2.0 * float(np.sqrt((centred * centred).sum(axis=1).max())) or 1.0
     return PreparedCloud(centred, init, target, cKDTree(centred), diag, name)
+
+
+def patch_dilation(points: np.ndarray, n_patch: int, span: float, *, seed: int = 0) -> int:
+    """The dilation that makes an ``n_patch``-point patch span ``span`` times the initialiser's neighbourhood.
+
+    ``d = max(1, round(span * k / n_patch))`` with ``k`` the initialiser's
+    neighbourhood size for this cloud (its rule
+    :func:`ocmg_o3d.initializer.choose_k` on the noise statistic of the
+    distinct points; no oracle), capped so that ``d * n_patch`` does not exceed
+    the cloud. ``span <= 0`` gives 1.
+
+    Parameters
+    ----------
+    points : ndarray (N, 3) float64
+    n_patch : int
+    span : float
+    seed : int, default 0
+        Seed of the noise statistic's random queries.
+
+    Returns
+    -------
+    int (>= 1)
+    """
+    if span <= 0 or len(points) < 2 * n_patch:
+        return 1
+    from ..initializer import choose_k, noise_statistic
+
+    uq = np.unique(points, axis=0)
+    k = choose_k(noise_statistic(uq, seed=seed), len(uq))
+    return int(max(1, min(round(span * k / n_patch), len(points) // n_patch)))
+
+
+def with_dilation(cloud: PreparedCloud, dilation: int) -> PreparedCloud:
+    """``cloud`` (same arrays and tree, not copied) with patches every ``dilation``-th nearest point."""
+    from dataclasses import replace
+
+    if int(dilation) < 1:
+        raise ValueError(f"dilation must be >= 1; got {dilation}")
+    return replace(cloud, dilation=int(dilation))
 
 
 def pca_frames(patch: np.ndarray, init: np.ndarray) -> np.ndarray:
@@ -143,10 +189,12 @@ def build_batch(cloud: PreparedCloud, query: np.ndarray, n_patch: int, n_sample:
     """
     q = np.asarray(query, dtype=np.int64)
     n = len(cloud.points)
-    k = min(n_patch, n)
+    d = max(1, min(cloud.dilation, n // n_patch))
+    k = min(n_patch * d, n)
     dist, nb = cloud.tree.query(cloud.points[q], k=k, workers=-1)
-    nb = np.asarray(nb).reshape(len(q), k)
-    dist = np.asarray(dist).reshape(len(q), k)
+    nb = np.asarray(nb).reshape(len(q), k)[:, ::d]
+    dist = np.asarray(dist).reshape(len(q), k)[:, ::d]
+    k = nb.shape[1]
     if k < n_patch:  # small cloud: repeat the neighbour list
         reps = np.arange(n_patch) % k
         nb, dist = nb[:, reps], dist[:, reps]

@@ -59,7 +59,7 @@ class TrainSettings:
         point's annotated normal (that of the clean point it was displaced from).
     init_from : str
         Fine-tune: a weights file (``.safetensors`` with its ``.sha256``) of
-        the same config that a fresh run starts from; ``""`` starts from
+        the same config (up to its name and ``patch_span``) that a fresh run starts from; ``""`` starts from
         random weights. A resumed run continues from its checkpoint.
     """
 
@@ -285,6 +285,29 @@ def _batch(clouds, settings: TrainSettings, cfg, step: int, *, augment: bool = T
     return {k: np.concatenate([p[k] for p in parts]) for k in parts[0]}
 
 
+def _dilated(clouds, cfg) -> list:
+    """``clouds`` with the patch dilation of ``cfg.patch_span`` (see :func:`ocmg_o3d.net.patches.patch_dilation`)."""
+    from .patches import patch_dilation, with_dilation
+
+    if not cfg.patch_span:
+        return list(clouds)
+    return [with_dilation(c, patch_dilation(c.points, cfg.n_patch, cfg.patch_span)) for c in clouds]
+
+
+def _fine_tune_start(path, cfg):
+    """The network of weights file ``path`` for fine-tuning as ``cfg``: the stored config may differ from
+    ``cfg`` only in the fields that leave the weights' meaning intact (``name``, ``patch_span``)."""
+    from dataclasses import replace
+
+    from .checkpoint import load_weights
+
+    net = load_weights(path)
+    if replace(net.config, name=cfg.name, patch_span=cfg.patch_span) != cfg:
+        raise ValueError(f"{Path(path).name} holds config {net.config.name!r}, which differs from {cfg.name!r} "
+                         "in more than its name and patch_span")
+    return net
+
+
 def _lr_lambda(total: int):
     return lambda s: 0.5 * (1.0 + math.cos(math.pi * min(s, total) / max(total, 1)))
 
@@ -296,6 +319,7 @@ def _validate(net, clouds, settings: TrainSettings, device) -> dict:
     from ..eval.metrics import angle_errors, rmse
     from .patches import build_batch
 
+    clouds = _dilated(clouds, net.config)
     net.eval()
     ang = {"net_u": [], "net_o": [], "init_u": [], "init_o": []}
     with torch.inference_mode():
@@ -364,9 +388,7 @@ def train(clouds, out_dir, settings: TrainSettings, *, val_clouds=(), resume: bo
     ck_path = out / "checkpoint.pt"
     resuming = resume and ck_path.is_file()
     if settings.init_from and not resuming:
-        from .checkpoint import load_weights
-
-        net.load_state_dict(load_weights(settings.init_from, config=cfg).state_dict())
+        net.load_state_dict(_fine_tune_start(settings.init_from, cfg).state_dict())
     if resuming:
         ck = load_checkpoint(ck_path, config=cfg)
         ck["settings"] = recorded_settings(ck["settings"])
@@ -381,6 +403,7 @@ def train(clouds, out_dir, settings: TrainSettings, *, val_clouds=(), resume: bo
         save_checkpoint(ck_path, model=net.state_dict(), optimizer=opt.state_dict(), scheduler=sched.state_dict(),
                         step=step, config=cfg.to_dict(), settings=asdict(settings), val=val)
 
+    clouds, val_clouds = _dilated(clouds, cfg), _dilated(val_clouds, cfg)
     stop_at = min(settings.steps, max_steps) if max_steps else settings.steps
     t_start = last_ck = time.monotonic()
     log = open(out / "log.jsonl", "a")

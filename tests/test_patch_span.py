@@ -1,0 +1,100 @@
+"""Patches whose footprint follows the noise: ``OCMGConfig.patch_span`` (issue 16, deliverable 1)."""
+from dataclasses import replace
+
+import numpy as np
+import pytest
+import torch
+from scipy.spatial import cKDTree
+
+from ocmg_o3d.net import training
+from ocmg_o3d.net.checkpoint import save_weights
+from ocmg_o3d.net.network import ADDED_KEYS, CPU_P2P_RES, CPU_P2P_RES_SPAN, OCMGNet, config_from_dict
+from ocmg_o3d.net.patches import build_batch, patch_dilation, prepared_cloud, with_dilation
+from ocmg_o3d.refine import refine_normals_array, select_queries
+
+TINY_SPAN = replace(CPU_P2P_RES_SPAN, name="tiny-span", n_patch=48, n_sample=64, qstn_widths=(16, 32, 64),
+                    qstn_fc=(32, 16))
+
+
+def _sphere(n, seed=0):
+    v = np.random.default_rng(seed).normal(size=(n, 3))
+    return v / np.linalg.norm(v, axis=1, keepdims=True)
+
+
+def _noisy_sphere(n, sigma, seed=0):
+    g = _sphere(n, seed)
+    return g + np.random.default_rng(seed + 1).normal(scale=sigma, size=g.shape), g
+
+
+def _rmse_u(n, g):
+    return float(np.sqrt(np.mean(np.degrees(np.arccos(np.abs((n * g).sum(1)).clip(0, 1))) ** 2)))
+
+
+def test_config_round_trip_and_older_files_mean_no_span():
+    assert config_from_dict(CPU_P2P_RES_SPAN.to_dict()) == CPU_P2P_RES_SPAN
+    old = CPU_P2P_RES.to_dict()
+    del old["patch_span"]  # a file written before the key
+    assert ADDED_KEYS["patch_span"] == 0.0 and config_from_dict(old) == CPU_P2P_RES
+
+
+def test_dilation_follows_the_noise_statistic():
+    clean = _sphere(20_000)
+    noisy, _ = _noisy_sphere(20_000, 0.03)
+    assert patch_dilation(clean, 128, 1.5) == 1, "a clean cloud needs no dilation"
+    d = patch_dilation(noisy, 128, 1.5)
+    assert d >= 2, f"noisy sphere (sigma 3 % of the radius, ~2x the spacing): dilation {d}, expected >= 2"
+    assert patch_dilation(noisy, 128, 0.0) == 1, "span 0 is the plain patch"
+    assert patch_dilation(noisy[:200], 128, 1.5) == 1, "a cloud under 2 patches is never dilated"
+    assert patch_dilation(noisy, 128, 1.5, seed=0) == patch_dilation(noisy, 128, 1.5, seed=0)
+    assert patch_dilation(noisy, 128, 3.0) >= d, "a larger span never dilates less"
+    with pytest.raises(ValueError, match="dilation must be >= 1; got 0"):
+        with_dilation(prepared_cloud(noisy, _sphere(20_000)), 0)
+
+
+def test_dilated_patch_is_every_dth_nearest_point():
+    pts, g = _noisy_sphere(5000, 0.02)
+    cloud = with_dilation(prepared_cloud(pts, g), 3)
+    q = np.arange(0, 5000, 500)
+    b = build_batch(cloud, q, 48, 0, rng=np.random.default_rng(0), n_point_init=16)
+    dist, nb = cKDTree(cloud.points).query(cloud.points[q], k=144)
+    assert np.array_equal(b["index"], nb[:, ::3]), "patch points are not every 3rd of the 144 nearest"
+    assert np.allclose(b["radius"], dist[:, 141]), "patch radius is not the distance of its farthest point"
+    assert b["patch"].shape == (10, 48, 3) and b["point_init"].shape == (10, 16, 3)
+    # shared arrays, not copies; the plain cloud is unchanged
+    assert cloud.points is not None and prepared_cloud(pts, g).dilation == 1
+
+
+def test_dilated_cover_reaches_every_point():
+    pts, _ = _noisy_sphere(20_000, 0.03, seed=4)
+    k, d = 32, 3
+    q = select_queries(pts, k, seed=1, dilation=d, drop_redundant=True)
+    nb = cKDTree(pts).query(pts[q], k=k * d)[1][:, ::d]
+    count = np.bincount(nb.ravel(), minlength=len(pts))
+    assert (count > 0).all(), f"{(count == 0).sum()} points in no query's dilated set"
+    assert np.array_equal(q, select_queries(pts, k, seed=1, dilation=d, drop_redundant=True))
+
+
+def test_refine_with_a_span_model_is_complete_and_keeps_the_input_untrained():
+    torch.manual_seed(0)
+    net = OCMGNet(TINY_SPAN).eval()
+    pts, g = _noisy_sphere(6000, 0.03, seed=2)
+    assert patch_dilation(pts, TINY_SPAN.n_patch, TINY_SPAN.patch_span) >= 2
+    init = refine_normals_array(pts, model=OCMGNet(replace(TINY_SPAN, patch_span=0.0)).eval(),
+                                return_confidence=False)
+    out = refine_normals_array(pts, model=net, return_confidence=False)
+    assert out.shape == pts.shape and np.allclose(np.linalg.norm(out, axis=1), 1.0)
+    again = refine_normals_array(pts, model=net, return_confidence=False)
+    assert np.array_equal(out, again), "same seed, different normals"
+    # an untrained residual network stays at its input, dilated or not
+    gap = abs(_rmse_u(out, g) - _rmse_u(init, g))
+    assert gap < 1.0, f"untrained span model is {gap:.2f} deg from the plain one (expected < 1)"
+
+
+def test_fine_tune_may_change_only_name_and_span(tmp_path):
+    torch.manual_seed(0)
+    path = tmp_path / "plain.safetensors"
+    save_weights(OCMGNet(CPU_P2P_RES), path)
+    net = training._fine_tune_start(path, CPU_P2P_RES_SPAN)
+    assert net.config == CPU_P2P_RES  # the weights file's own config; the run builds CPU_P2P_RES_SPAN
+    with pytest.raises(ValueError, match="in more than its name and patch_span"):
+        training._fine_tune_start(path, replace(CPU_P2P_RES_SPAN, n_sample=64))
