@@ -42,17 +42,6 @@ def _rmse_u(n: np.ndarray, g: np.ndarray) -> float:
     return float(np.sqrt(np.mean(np.degrees(np.arccos(c)) ** 2)))
 
 
-class _DilatedTree:
-    """A KD-tree whose ``query(x, k)`` returns every ``d``-th of the ``d * k`` nearest (in distance order)."""
-
-    def __init__(self, tree, d: int):
-        self.tree, self.d = tree, d
-
-    def query(self, x, k, workers=-1):
-        dist, nb = self.tree.query(x, k=k * self.d, workers=workers)
-        return dist[:, ::self.d], nb[:, ::self.d]
-
-
 def _floats(s: str) -> list[float]:
     return [float(x) for x in s.split(",")]
 
@@ -81,6 +70,7 @@ def _scale_headroom(a, ks: list[int]) -> None:
     from scipy.spatial import cKDTree
 
     from ocmg_o3d.eval import protocol
+    from ocmg_o3d.eval.metrics import angle_errors
     from ocmg_o3d.initializer import estimate_initial_normals
 
     warnings.simplefilter("ignore")
@@ -96,7 +86,7 @@ def _scale_headroom(a, ks: list[int]) -> None:
                 x = p[nb[:, :k]]
                 x = x - x.mean(axis=1, keepdims=True)
                 n = np.linalg.eigh(np.einsum("bki,bkj->bij", x, x))[1][:, :, 0]
-                err.append(np.degrees(np.arccos(np.abs(np.einsum("ij,ij->i", n, truth[q])).clip(0, 1))))
+                err.append(angle_errors(n, truth[q], oriented=False))
             err = np.array(err)
             per_k = np.sqrt((err ** 2).mean(axis=1))
             b = int(np.argmin(per_k))
@@ -110,7 +100,7 @@ def _levers(a) -> None:
     from ocmg_o3d.eval import protocol
     from ocmg_o3d.eval.jet import jet_normals
     from ocmg_o3d.initializer import choose_k, estimate_initial_normals, noise_statistic
-    from ocmg_o3d.net.patches import build_batch, prepared_cloud
+    from ocmg_o3d.net.patches import build_batch, prepared_cloud, with_dilation
     from ocmg_o3d.refine import _resolve_model, refine_normals_array
 
     warnings.simplefilter("ignore")  # open shapes warn that their global sign is a guess; unoriented here
@@ -137,17 +127,14 @@ def _levers(a) -> None:
             q = np.random.default_rng([a.seed, 1]).choice(len(p), a.queries, replace=False)
             cells.append(f"{_rmse_u(init[q], truth[q]):.2f}")
             cloud = prepared_cloud(p, init)
-            tree = cloud.tree
             for d in dils:
-                cloud.tree = _DilatedTree(tree, d)
-                b = build_batch(cloud, q, net.config.n_patch, 0, rng=np.random.default_rng(a.seed),
+                b = build_batch(with_dilation(cloud, d), q, net.config.n_patch, 0, rng=np.random.default_rng(a.seed),
                                 n_point_init=net.n_point_init())
                 with torch.inference_mode():
                     out = net(torch.from_numpy(b["patch"]), None, torch.from_numpy(b["init"]),
                               torch.from_numpy(b["point_init"]) if "point_init" in b else None)
                 n = np.einsum("bij,bj->bi", b["frame"], out["normal"].double().numpy())
                 cells.append(f"{_rmse_u(n, truth[q]):.2f}")
-            cloud.tree = tree
             for f in jets:
                 kj = min(int(round(f * k)), len(p))
                 cells.append(f"{_rmse_u(jet_normals(p, kj, at=q), truth[q]):.2f}")

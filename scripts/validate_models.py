@@ -36,7 +36,8 @@ def main(argv=None) -> int:
     print("| model | val unoriented (net) | val unoriented (init) | net / init | val oriented (net signs) |")
     print("|---|---|---|---|---|")
     for m in a.models.split(","):
-        r = training._validate(_resolve_model(None if m == "shipped" else m), val, settings, "cpu")
+        net = _resolve_model(None if m == "shipped" else m)
+        r = training._validate(net, training._dilated(val, net.config), settings, "cpu")
         print(f"| {m} | {r['val_rmse_net_u']:.3f} | {r['val_rmse_init_u']:.3f} | "
               f"{r['val_rmse_net_u'] / r['val_rmse_init_u']:.4f} | {r['val_rmse_net_o']:.3f} |", flush=True)
     return 0

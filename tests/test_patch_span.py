@@ -53,15 +53,16 @@ def test_dilation_follows_the_noise_statistic():
 
 def test_dilated_patch_is_every_dth_nearest_point():
     pts, g = _noisy_sphere(5000, 0.02)
-    cloud = with_dilation(prepared_cloud(pts, g), 3)
+    plain = prepared_cloud(pts, g)
+    cloud = with_dilation(plain, 3)
     q = np.arange(0, 5000, 500)
     b = build_batch(cloud, q, 48, 0, rng=np.random.default_rng(0), n_point_init=16)
     dist, nb = cKDTree(cloud.points).query(cloud.points[q], k=144)
     assert np.array_equal(b["index"], nb[:, ::3]), "patch points are not every 3rd of the 144 nearest"
     assert np.allclose(b["radius"], dist[:, 141]), "patch radius is not the distance of its farthest point"
     assert b["patch"].shape == (10, 48, 3) and b["point_init"].shape == (10, 16, 3)
-    # shared arrays, not copies; the plain cloud is unchanged
-    assert cloud.points is not None and prepared_cloud(pts, g).dilation == 1
+    # shared arrays and tree, not copies; the plain cloud is unchanged
+    assert cloud.points is plain.points and cloud.tree is plain.tree and plain.dilation == 1
 
 
 def test_dilated_cover_reaches_every_point():

@@ -313,13 +313,14 @@ def _lr_lambda(total: int):
 
 
 def _validate(net, clouds, settings: TrainSettings, device) -> dict:
-    """Unoriented / oriented RMSE of the network and of the initial normals on fixed queries."""
+    """Unoriented / oriented RMSE of the network and of the initial normals on fixed queries.
+
+    ``clouds`` carry the patch dilation of ``net.config`` (:func:`_dilated`; :func:`train` applies it once)."""
     import torch
 
     from ..eval.metrics import angle_errors, rmse
     from .patches import build_batch
 
-    clouds = _dilated(clouds, net.config)
     net.eval()
     ang = {"net_u": [], "net_o": [], "init_u": [], "init_o": []}
     with torch.inference_mode():
