@@ -170,7 +170,13 @@ def refine_normals_array(points, *, viewpoint=None, init=None, model=None, mode:
         Default: the shipped CPU model. A name in :data:`SHIPPED_MODELS`
         (``"scans"``: fine-tuned with virtual depth scans) or a weights file.
         Not modified (inference runs on an eval-mode copy with BatchNorm
-        folded into the preceding layers).
+        folded into the preceding layers). A model with a scale selector
+        (config ``scale_hidden > 0``; the default model has one) first
+        replaces each initial normal by its learned blend with plane fits
+        of 16 points to a wide smooth neighbourhood, on the same side
+        (:mod:`ocmg_o3d.net.scales`), then refines that; on clouds (or
+        tiles) of fewer than ``ocmg_o3d.net.scales.MIN_POINTS`` (20,000)
+        points it keeps the initial normals as they are.
     mode : {"fast", "balanced", "accurate"}, default "fast"
         For a patch-to-patch model, how many query patches to run:
         ``fast`` spaces queries one kept-neighbourhood apart and drops those
@@ -357,6 +363,11 @@ def _refine_cloud(pts, init, net, mode, batch_size, seed, flip_margin, progress,
         init, rays, guess = oriented.normals, oriented.rays, oriented.guess
     cfg = net.config
     cloud = prepared_cloud(pts, init)
+    if getattr(net, "scale_selector", None) is not None:  # per-point scale choice first (same signs)
+        from .net.scales import MIN_POINTS, select_scales
+
+        if len(pts) >= MIN_POINTS:
+            cloud.init = init = select_scales(cloud.points, init, net.scale_selector, seed=seed, tree=cloud.tree)
     if cfg.patch_span:
         cloud = with_dilation(cloud, patch_dilation(cloud.points, cfg.n_patch, cfg.patch_span, seed=seed))
     n = len(pts)

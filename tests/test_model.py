@@ -2,6 +2,7 @@
 import subprocess
 import sys
 import textwrap
+from dataclasses import replace
 
 import numpy as np
 import pytest
@@ -19,8 +20,9 @@ def test_shipped_weights_load_strictly_and_hash_matches():
     assert path.stat().st_size < 25e6, f"weights are {path.stat().st_size / 1e6:.1f} MB"
     recorded = path.with_suffix(".sha256").read_text().split()[0]
     assert sha256_of(path) == recorded
-    net = load_weights(path, config=CPU_P2P_RES)  # strict: hash, config, every tensor
-    assert net.config == CPU_P2P_RES and not net.training
+    shipped = replace(CPU_P2P_RES, scale_hidden=128)  # the network and its per-point scale selector
+    net = load_weights(path, config=shipped)  # strict: hash, config, every tensor
+    assert net.config == shipped and net.scale_selector is not None and not net.training
 
 
 @pytest.mark.parametrize("name", sorted(SHIPPED_MODELS))
@@ -31,7 +33,7 @@ def test_every_named_model_ships_and_is_selected_by_name(name):
     assert sha256_of(path) == path.with_suffix(".sha256").read_text().split()[0], f"{name}: hash mismatch"
     card = path.parent / ("README.md" if name == "default" else f"README_{name}.md")
     assert card.is_file(), f"model {name!r} ships without its card {card.name}"
-    net = load_weights(path, config=CPU_P2P_RES)
+    net = load_weights(path)  # strict; each file's own config (the default one has a scale selector)
     (s,) = protocol.make_variants("torus_analytic", ("med",), n_points=3000, seed=2)
     by_name = refine_normals_array(s.points, model=name)[0]
     by_file = refine_normals_array(s.points, model=net)[0]
@@ -54,7 +56,8 @@ def _refine_vs_init(shape: str, variant: str, n_points: int):
 
 
 def test_default_refine_beats_the_initialiser():
-    """Sharp cube, low noise, 30K points: measured unoriented and oriented RMSE 4.50 (init) -> 3.50 (0.78x).
+    """Sharp cube, low noise, 30K points: measured unoriented and oriented RMSE 4.50 (init) -> 3.25 (0.72x; 3.50
+    before the scale selector).
 
     An identity model gives 1.0x and fails; the tolerance (0.9x) leaves room for float and platform noise only.
     """
@@ -66,8 +69,9 @@ def test_default_refine_beats_the_initialiser():
 
 
 @pytest.mark.xfail(strict=True, reason="known shortfall (issue 4): on the smooth cube with med noise the shipped "
-                   "model does not beat the initialiser (measured unoriented RMSE 3.47 vs 3.41 at 50K points; "
-                   "3.86 vs 3.79 at 30K); strict, so a model that passes turns this into a failure to be updated")
+                   "model does not beat the initialiser (measured unoriented RMSE 3.65 vs 3.41 at 50K points with the "
+                   "scale selector, 3.47 before it); strict, so a model that passes turns this into a failure to "
+                   "be updated")
 def test_default_refine_beats_the_initialiser_at_med_noise_on_smooth_shapes():
     sc = _refine_vs_init("cube_analytic_smooth", "med", 50_000)
     assert sc["ref", False] < 0.9 * sc["init", False], (

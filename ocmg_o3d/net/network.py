@@ -21,6 +21,7 @@ from .heads import (RESIDUAL_GAIN, PointNormalHead, PositionFeatureFusion, SignR
 from .hierarchy import HierarchicalFusion
 from .local_features import LocalFeatureExtraction, MultiScaleLocalFeatures
 from .qstn import QSTN
+from .scales import ScaleSelector, n_scales
 
 __all__ = ["ADDED_KEYS", "OCMGConfig", "PAPER", "CPU", "CPU_P2P", "CPU_P2P_RES", "CPU_P2P_RES_NOAUG",
            "CPU_P2P_RES_SPAN", "CONFIGS", "OCMGNet", "config_from_dict", "count_parameters"]
@@ -47,6 +48,10 @@ class OCMGConfig:
     nearest, with ``d`` from the initialiser's neighbourhood rule on the cloud
     (:func:`ocmg_o3d.net.patches.patch_dilation`); ``0`` is the plain nearest
     ``n_patch``. The weights do not depend on it.
+    ``scale_hidden > 0`` adds a per-point scale selector
+    (:class:`ocmg_o3d.net.scales.ScaleSelector`, that many hidden units): before
+    the patches are built, each initial normal is replaced by a learned blend of
+    it and plane fits of 16 to 512 points (same side); ``0``: none.
     """
 
     name: str = "paper"
@@ -76,13 +81,14 @@ class OCMGConfig:
     init_residual: bool = False
     sign_augment: bool = True
     patch_span: float = 0.0
+    scale_hidden: int = 0
 
     def to_dict(self) -> dict:
         return {k: list(v) if isinstance(v, tuple) else v for k, v in asdict(self).items()}
 
 
 #: Config keys added after weights were first shipped, with the value that files written before them mean.
-ADDED_KEYS = {"sign_augment": True, "patch_span": 0.0}
+ADDED_KEYS = {"sign_augment": True, "patch_span": 0.0, "scale_hidden": 0}
 
 
 def config_from_dict(d: dict) -> OCMGConfig:
@@ -162,6 +168,7 @@ class OCMGNet(nn.Module):
                                    augment=c.sign_augment)
         self.point_head = PointNormalHead(c.pff_width) if c.patch_to_patch else None
         self.residual_gain = nn.Parameter(torch.tensor(RESIDUAL_GAIN)) if c.init_residual else None
+        self.scale_selector = ScaleSelector(n_scales(), c.scale_hidden) if c.scale_hidden else None
         if c.init_residual:  # start close to the initial normals: small learned part
             with torch.no_grad():
                 self.wnp.linear.weight.mul_(0.1)

@@ -1,0 +1,313 @@
+"""Per-point scale selection: a learned choice among plane fits of several neighbourhood sizes.
+
+The initialiser fits one plane per point with one neighbourhood size ``k``
+per cloud (from its noise statistic). At medium and high noise that one
+``k`` is a compromise: flat regions want many neighbours (the noise
+averages out), curved and thin ones few (a large plane bends over the
+feature). Picking the best ``k`` per cloud with the truth gains only 1-2 %
+on the train split (BENCHMARKS.md section 4d); picking it per point is
+where the room is.
+
+:func:`multiscale_fits` fits, at every point, the planes of its 16, 24 and
+32 nearest points and of eight wider, smoothly weighted neighbourhoods
+(moments summed over the neighbour graph, exact, no sampling), and describes
+each fit by scale-invariant numbers. :class:`ScaleSelector` (a small MLP
+over those numbers) weighs the fits and the initial normal; its normal is
+the normalised weighted sum, each fit turned to the initial normal's side,
+so it never changes a sign. :func:`fit_selector` trains one,
+:func:`select_scales` applies one to a cloud. A model whose config has
+``scale_hidden > 0`` carries one and applies it before building its patches.
+"""
+
+from __future__ import annotations
+
+import math
+import numpy as np
+import torch
+from scipy.spatial import cKDTree
+from torch import nn
+
+__all__ = ["BALL_KS", "AGG_K", "AGG_STEPS", "MIN_POINTS", "FEATURES_PER_SCALE", "n_scales", "n_features", "multiscale_fits",
+           "ScaleSelector", "select_scales", "fit_selector"]
+
+#: The fits: planes of the ``k`` nearest points for each of :data:`BALL_KS`, then of smoothly weighted,
+#: wider neighbourhoods: the moments of each point's ``AGG_K`` nearest points summed over its own ``AGG_K``
+#: nearest, ``1`` to ``AGG_STEPS`` times (each sum widens the support by about one ``AGG_K`` radius, with
+#: weights falling from the centre). 11 fits, from 16 points to about 6 ``AGG_K``-radii across.
+BALL_KS = (16, 24, 32)
+AGG_K = 32
+AGG_STEPS = 8
+#: Numbers describing each fit (see :func:`multiscale_fits`).
+FEATURES_PER_SCALE = 6
+_PAIRS = ((0, 0), (0, 1), (0, 2), (1, 1), (1, 2), (2, 2))
+#: Clouds with fewer points keep their initial normals: the widest fits reach a few thousand points, a
+#: large part of such a cloud, unlike the 100K-point clouds the selector is trained on (a 60-point sphere:
+#: 85 % of its normals within 26 deg of the truth with the selector, more than 90 % without).
+MIN_POINTS = 20_000
+#: Rows per step when the fits are described (bounds the temporaries).
+_ROWS = 65536
+
+
+def n_scales() -> int:
+    """Number of fits of :func:`multiscale_fits`."""
+    return len(BALL_KS) + AGG_STEPS
+
+
+def n_features(n_fits: int) -> int:
+    """Length of a query's feature vector for ``n_fits`` fits: per fit, then adjacent agreements, then 1 global."""
+    return FEATURES_PER_SCALE * n_fits + (n_fits - 1) + 1
+
+
+def _prefix(a: np.ndarray, ks) -> np.ndarray:
+    """Sums of ``a[:, :k]`` along axis 1 for each ``k`` of the non-decreasing ``ks``."""
+    if all(b > a_ for a_, b in zip(ks, ks[1:])):  # segment sums, then their running total (cheaper)
+        return np.cumsum(np.add.reduceat(a, [0] + list(ks[:-1]), axis=1), axis=1)
+    return np.cumsum(a, axis=1)[:, np.asarray(ks) - 1]  # reduceat mishandles empty segments
+
+
+def _smallest_eigen(s6: np.ndarray):
+    """Eigenvalues (ascending, ``(..., 3)``) and the least one's unit eigenvector (``(..., 3)``) of symmetric
+    3x3 matrices given as ``(xx, xy, xz, yy, yz, zz)`` (closed form: Smith 1961, then the largest cross
+    product of two rows of ``A - l I``). The eigenvector is zero where no least axis exists (``A = c I``)."""
+    a00, a01, a02, a11, a12, a22 = np.moveaxis(s6, -1, 0)
+    q = (a00 + a11 + a22) / 3.0
+    p1 = a01 ** 2 + a02 ** 2 + a12 ** 2
+    p = np.sqrt(((a00 - q) ** 2 + (a11 - q) ** 2 + (a22 - q) ** 2 + 2.0 * p1) / 6.0)
+    ps = np.where(p > 0, p, 1.0)
+    b00, b11, b22 = (a00 - q) / ps, (a11 - q) / ps, (a22 - q) / ps
+    b01, b02, b12 = a01 / ps, a02 / ps, a12 / ps
+    r = np.clip((b00 * (b11 * b22 - b12 ** 2) - b01 * (b01 * b22 - b12 * b02) + b02 * (b01 * b12 - b11 * b02))
+                / 2.0, -1.0, 1.0)
+    phi = np.arccos(r) / 3.0
+    l2 = q + 2.0 * p * np.cos(phi)
+    l0 = q + 2.0 * p * np.cos(phi + 2.0 * np.pi / 3.0)
+    l1 = 3.0 * q - l0 - l2
+    r0 = np.stack([a00 - l0, a01, a02], -1)
+    r1 = np.stack([a01, a11 - l0, a12], -1)
+    r2 = np.stack([a02, a12, a22 - l0], -1)
+    cands = np.stack([np.cross(r0, r1), np.cross(r0, r2), np.cross(r1, r2)], -2)   # (..., 3, 3)
+    norms = np.linalg.norm(cands, axis=-1)
+    best = np.take_along_axis(cands, norms.argmax(axis=-1)[..., None, None], axis=-2)[..., 0, :]
+    nb = np.linalg.norm(best, axis=-1, keepdims=True)
+    vec = best / np.where(nb > 0, nb, 1.0)  # zero where the matrix is a multiple of I (no plane)
+    return np.stack([l0, l1, l2], -1), vec
+
+
+def multiscale_fits(points: np.ndarray, reference: np.ndarray, *, noise: float, at: np.ndarray | None = None,
+                    tree: cKDTree | None = None, chunk: int = 16384, workers: int = -1
+                    ) -> tuple[np.ndarray, np.ndarray]:
+    """Plane fits of growing neighbourhoods of each point, with numbers that describe them.
+
+    Fits: the plane of the ``k`` nearest points for each ``k`` of
+    :data:`BALL_KS` (one KD-tree query, prefix sums), then ``AGG_STEPS`` wider
+    ones: the moments (count, sum, sum of outer products) of each point's
+    ``AGG_K`` nearest are summed over its ``AGG_K`` nearest, and that sum again,
+    so step ``s`` weighs points by the number of ``s``-step neighbour paths to
+    them (a bell-shaped weight, about ``s + 1`` neighbour radii wide) - exact
+    sums, no sampling. Per fit: the two smallest eigenvalues over their sum,
+    the query's offset from the plane over the neighbourhood's size,
+    ``|cos|`` to the query's reference normal, the log of the weighted spread
+    over the first fit's, and the log of the number of distinct points it
+    spans over the first fit's (``log(k / 16)`` for the balls, the step for the
+    others); then the agreement of each fit's normal with the next one's; then
+    the log of the cloud's noise statistic. Rotating the points rotates the
+    normals and leaves the features (up to rounding).
+
+    Parameters
+    ----------
+    points : ndarray, shape (N, 3), float64
+        Finite points (the caller validates), at least 4.
+    reference : ndarray, shape (N, 3), float64
+        Unit normals (the initial ones); every fit's normal is turned to their side.
+    noise : float
+        The cloud's :func:`ocmg_o3d.initializer.noise_statistic` (a global feature).
+    at : ndarray of int, shape (B,), optional
+        Only these points (default: all, in order). The wider fits need the
+        moments of the neighbours' neighbours: the neighbour graph of the
+        whole cloud is built either way.
+    tree : scipy.spatial.cKDTree, optional
+        A tree of ``points`` to reuse.
+    chunk : int, default 16384
+        Points per KD-tree query.
+    workers : int, default -1
+        KD-tree query threads (-1: all cores).
+
+    Returns
+    -------
+    normals : ndarray, shape (B, S, 3), float64
+        Unit normal of each fit (S = :func:`n_scales`), on the reference's side.
+    features : ndarray, shape (B, n_features(S)), float32
+    """
+    from scipy.sparse import csr_matrix
+
+    n = len(points)
+    at = np.arange(n) if at is None else np.asarray(at, dtype=np.int64)
+    tree = cKDTree(points) if tree is None else tree
+    ks = [min(k, n) for k in BALL_KS]
+    kg = min(AGG_K, n)
+    kq = max(kg, ks[-1])
+    x = points - points.mean(axis=0)
+    graph = np.concatenate([tree.query(points[c0: c0 + int(chunk)], k=kq, workers=workers)[1].reshape(-1, kq)
+                            .astype(np.int32) for c0 in range(0, n, int(chunk))])
+    # per point: 1, x, x x^T (about the cloud's mean); sums over neighbourhoods are sparse products
+    raw = np.concatenate([np.ones((n, 1)), x, np.stack([x[:, i] * x[:, j] for i, j in _PAIRS], 1)], 1)
+
+    def adjacency(k):
+        return csr_matrix((np.ones(n * k), graph[:, :k].ravel(), np.arange(0, n * k + 1, k)), shape=(n, n))
+
+    s_n = len(ks) + AGG_STEPS
+    nrm = np.empty((len(at), s_n, 3))
+    feats = np.empty((len(at), n_features(s_n)), np.float32)
+    per = feats[:, : s_n * FEATURES_PER_SCALE].reshape(len(at), s_n, FEATURES_PER_SCALE)  # a view
+    tr = np.empty((len(at), s_n))
+    size = np.log(np.asarray([k / ks[0] for k in ks] + [2.0 + s for s in range(AGG_STEPS)]))
+
+    def describe(j, moments):  # one fit's moments (B, 10) at the queries -> its normal and numbers
+        for c0 in range(0, len(at), _ROWS):
+            describe_rows(j, slice(c0, c0 + _ROWS), moments[c0: c0 + _ROWS])
+
+    def describe_rows(j, rows, m):
+        ref, xa = reference[at[rows]], x[at[rows]]
+        mean = m[:, 1:4] / m[:, :1]
+        cov = m[:, 4:] / m[:, :1] - np.stack([mean[:, i] * mean[:, k] for i, k in _PAIRS], -1)
+        ev, v = _smallest_eigen(cov)
+        ev = np.clip(ev, 0.0, None)
+        # no plane (coincident points: a spread at the rounding level of the raw moments): the reference
+        second = (m[:, 4] + m[:, 7] + m[:, 9]) / m[:, 0]
+        flat = ~(np.abs(v).sum(axis=1) > 0) | (ev.sum(axis=-1) <= 1e-10 * second)
+        v[flat] = ref[flat]
+        cos = np.einsum("bi,bi->b", v, ref)
+        v = v * np.where(cos < 0, -1.0, 1.0)[:, None]
+        t = ev.sum(axis=-1) + 1e-300
+        nrm[rows, j], tr[rows, j] = v, t
+        per[rows, j, 0], per[rows, j, 1] = ev[:, 0] / t, ev[:, 1] / t
+        per[rows, j, 2] = np.abs(np.einsum("bi,bi->b", xa - mean, v)) / np.sqrt(t)
+        per[rows, j, 3], per[rows, j, 5] = np.abs(cos), size[j]
+
+    for j, k in enumerate(ks):
+        describe(j, (adjacency(k) @ raw)[at])
+    a = adjacency(kg)
+    cur = a @ raw
+    for step in range(AGG_STEPS):
+        cur = a @ cur
+        describe(len(ks) + step, cur[at])
+    cur = a = graph = raw = None  # free before the features are finished
+    per[..., 4] = 0.5 * np.log(tr / tr[:, :1])
+    feats[:, s_n * FEATURES_PER_SCALE: -1] = np.einsum("bsi,bsi->bs", nrm[:, 1:], nrm[:, :-1])
+    feats[:, -1] = math.log(max(float(noise), 1e-6))
+    return nrm, feats
+
+
+class ScaleSelector(nn.Module):
+    """Weights over ``n_scales`` plane fits and the reference normal from the fits' features
+    (:func:`multiscale_fits`); returns unit normals.
+
+    Parameters
+    ----------
+    n_scales : int
+    hidden : int, default 128
+
+    The features are standardised with the buffers ``feature_mean`` and
+    ``feature_std`` (set from the training data, stored with the weights).
+    """
+
+    def __init__(self, n_scales: int, hidden: int = 128):
+        super().__init__()
+        self.n_scales = int(n_scales)
+        f = n_features(n_scales)
+        self.register_buffer("feature_mean", torch.zeros(f))
+        self.register_buffer("feature_std", torch.ones(f))
+        self.mlp = nn.Sequential(nn.Linear(f, hidden), nn.ReLU(), nn.Linear(hidden, hidden), nn.ReLU(),
+                                 nn.Linear(hidden, n_scales + 1))
+
+    def weights(self, features: torch.Tensor) -> torch.Tensor:
+        """``(B, F)`` features -> ``(B, S + 1)`` weights summing to 1 (the last one: the reference normal's)."""
+        return torch.softmax(self.mlp((features - self.feature_mean) / self.feature_std), dim=-1)
+
+    def forward(self, normals: torch.Tensor, features: torch.Tensor, reference: torch.Tensor) -> torch.Tensor:
+        """``(B, S, 3)`` fit normals on the reference's side, ``(B, F)`` features and the ``(B, 3)`` reference
+        normals -> ``(B, 3)`` unit normals (the weighted sum of the S fits and the reference, normalised)."""
+        cand = torch.cat([normals, reference[:, None, :]], dim=1)
+        n = (self.weights(features)[..., None] * cand).sum(dim=1)
+        return n / n.norm(dim=-1, keepdim=True).clamp_min(1e-12)
+
+
+def select_scales(points: np.ndarray, init: np.ndarray, selector: ScaleSelector, *, seed: int = 0,
+                  tree: cKDTree | None = None, chunk: int = 8192) -> np.ndarray:
+    """The selector's normals for a whole cloud: ``(N, 3) float64`` unit, each on ``init``'s side.
+
+    Parameters
+    ----------
+    points : ndarray, shape (N, 3), float64
+        Finite points (validated by the caller).
+    init : ndarray, shape (N, 3), float64
+        Unit oriented initial normals (the reference; their signs are kept).
+    selector : ScaleSelector
+    seed : int, default 0
+        Seeds the sample of the noise statistic.
+    tree : scipy.spatial.cKDTree, optional
+        A tree of ``points`` to reuse.
+    chunk : int, default 8192
+        Points per pass of the selector.
+    """
+    from ..initializer import noise_statistic
+
+    noise = noise_statistic(np.unique(points, axis=0), seed=seed)
+    normals, feats = multiscale_fits(points, init, noise=noise, tree=tree)
+    out = np.empty_like(init)
+    dtype = next(selector.parameters()).dtype
+    device = next(selector.parameters()).device
+    for c0 in range(0, len(points), int(chunk)):
+        sl = slice(c0, c0 + int(chunk))
+        with torch.inference_mode():
+            n = selector(torch.from_numpy(normals[sl]).to(device, dtype), torch.from_numpy(feats[sl]).to(device, dtype),
+                         torch.from_numpy(init[sl]).to(device, dtype))
+        out[sl] = n.double().cpu().numpy()
+    out /= np.linalg.norm(out, axis=1, keepdims=True)
+    return out
+
+
+def fit_selector(normals: np.ndarray, features: np.ndarray, reference: np.ndarray, target: np.ndarray, *,
+                 hidden: int = 128, steps: int = 8000, batch_size: int = 2048, lr: float = 1e-3,
+                 weight_decay: float = 1e-4, seed: int = 0, progress: bool = True) -> ScaleSelector:
+    """Train a :class:`ScaleSelector` on sampled queries (unoriented loss ``1 - |n . t|``).
+
+    Parameters
+    ----------
+    normals : ndarray, shape (Q, S, 3)
+        Fit normals of :func:`multiscale_fits`.
+    features : ndarray, shape (Q, n_features(S)), float32
+    reference : ndarray, shape (Q, 3)
+        The initial normals the fits were turned to.
+    target : ndarray, shape (Q, 3)
+        True normals (unit; their sign does not matter).
+    hidden, steps, batch_size, lr, weight_decay : int, int, int, float, float
+        Size and AdamW schedule (cosine decay over ``steps``).
+    seed : int, default 0
+        Seeds the initialisation and the batches: the same seed gives the same selector.
+    progress : bool, default True
+        A tqdm bar.
+    """
+    from tqdm import tqdm
+
+    if not (len(normals) == len(features) == len(reference) == len(target)) or len(normals) == 0:
+        raise ValueError(f"normals, features, reference and target need the same positive length; got "
+                         f"{len(normals)}, {len(features)}, {len(reference)}, {len(target)}")
+    gen = torch.Generator().manual_seed(int(seed))
+    torch.manual_seed(int(seed))
+    n, f, r, t = (torch.as_tensor(np.asarray(a), dtype=torch.float32) for a in (normals, features, reference, target))
+    sel = ScaleSelector(n.shape[1], hidden)
+    with torch.no_grad():
+        sel.feature_mean.copy_(f.mean(0))
+        sel.feature_std.copy_(f.std(0).clamp_min(1e-6))
+    opt = torch.optim.AdamW(sel.parameters(), lr, weight_decay=weight_decay)
+    sched = torch.optim.lr_scheduler.CosineAnnealingLR(opt, steps)
+    sel.train()
+    for _ in tqdm(range(int(steps)), desc="scale selector", disable=not progress):
+        i = torch.randint(0, len(n), (int(batch_size),), generator=gen)
+        loss = (1.0 - (sel(n[i], f[i], r[i]) * t[i]).sum(-1).abs()).mean()
+        opt.zero_grad()
+        loss.backward()
+        opt.step()
+        sched.step()
+    return sel.eval()

@@ -1,0 +1,144 @@
+"""BENCHMARKS.md section 4e: train the per-point scale selector and attach it to a model (train split only).
+
+    python scripts/train_scale_selector.py --model shipped --out ocmg_o3d/weights/ocmg_cpu.safetensors \\
+        --seeds 0,1 --cache runs/cache
+
+For every train-split cloud (100K points, all six protocol variants, each
+seed of ``--seeds``) except the held-apart validation shapes, the plane fits
+of :func:`ocmg_o3d.net.scales.multiscale_fits` at ``--queries`` seeded random
+points, with the annotated normals as targets; a
+:class:`~ocmg_o3d.net.scales.ScaleSelector` is fitted on them
+(:func:`~ocmg_o3d.net.scales.fit_selector`). The held-apart shapes (seed 0,
+the protocol's 5000-point evaluation subset) give a table of the
+initialiser's and the selector's unoriented RMSE per variant. The model of
+``--model`` (its network weights unchanged) is written to ``--out`` with the
+selector inside (config ``scale_hidden``), its ``.json`` and ``.sha256``.
+"""
+from __future__ import annotations
+
+import argparse
+import time
+import warnings
+from dataclasses import replace
+
+import numpy as np
+
+
+def _rmse_u(n: np.ndarray, g: np.ndarray) -> float:
+    c = np.abs(np.einsum("ij,ij->i", n, g)).clip(0, 1)
+    return float(np.sqrt(np.mean(np.degrees(np.arccos(c)) ** 2)))
+
+
+def _samples(names, variants, seeds, queries, cache, eval_subset, progress):
+    """Per cloud: (shape, variant, fit normals, features, initial normals, targets) at its queries."""
+    from pathlib import Path
+
+    from tqdm import tqdm
+
+    from ocmg_o3d.eval import protocol
+    from ocmg_o3d.initializer import estimate_initial_normals, noise_statistic
+    from ocmg_o3d.net.scales import multiscale_fits
+    from ocmg_o3d.net.training import _cache_key
+
+    shapes = protocol.list_shapes("train", names=names)
+    out = []
+    with tqdm(total=len(shapes) * len(variants) * len(seeds), desc="plane fits", disable=not progress) as bar:
+        for seed in seeds:
+            for shape in shapes:
+                for s in protocol.make_variants(shape, variants, n_points=100_000, seed=seed):
+                    p = s.points
+                    init = None
+                    path = None
+                    if cache:  # the same cache as ocmg-o3d train --cache (initial normals without sign repair)
+                        key = _cache_key(s.shape, s.variant, len(p), seed, float(p[:8].sum()))
+                        path = Path(cache) / f"{s.shape}_{s.variant}_{key}.npy"
+                        if path.is_file():
+                            init = np.load(path)
+                    if init is None:
+                        init = estimate_initial_normals(p, seed=seed)
+                        if path is not None:
+                            path.parent.mkdir(parents=True, exist_ok=True)
+                            np.save(path, init)
+                    noise = noise_statistic(np.unique(p, axis=0), seed=seed)
+                    q = (protocol.eval_subset(len(p)) if eval_subset else
+                         np.random.default_rng([seed, 7]).choice(len(p), min(queries, len(p)), replace=False))
+                    n, f = multiscale_fits(p, init, noise=noise, at=q)
+                    out.append((s.shape, s.variant, n, f, init[q], s.normals[q]))
+                    bar.update()
+    return out
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--model", default="shipped", help="shipped, a shipped name or a weights file")
+    ap.add_argument("--out", required=True, help="weights file to write (.safetensors)")
+    ap.add_argument("--val-names", default="benchy3d,casting,feline,skull",
+                    help="held-apart train shapes (ocmg-o3d train's default)")
+    ap.add_argument("--variants", default="clean,low,med,high,stripe,gradient")
+    ap.add_argument("--seeds", default="0,1", help="protocol seeds of the training clouds")
+    ap.add_argument("--queries", type=int, default=2000, help="random points per training cloud")
+    ap.add_argument("--hidden", type=int, default=128)
+    ap.add_argument("--steps", type=int, default=8000)
+    ap.add_argument("--seed", type=int, default=0, help="selector initialisation and batches")
+    ap.add_argument("--cache", default=None, help="initial-normal cache folder (ocmg-o3d train --cache)")
+    ap.add_argument("--threads", type=int, default=2)
+    ap.add_argument("--no-progress", action="store_true")
+    a = ap.parse_args(argv)
+    import json
+    from pathlib import Path
+
+    import torch
+    from safetensors import safe_open
+
+    from ocmg_o3d.eval import protocol
+    from ocmg_o3d.net.checkpoint import save_weights
+    from ocmg_o3d.net.network import OCMGNet
+    from ocmg_o3d.net.scales import fit_selector
+    from ocmg_o3d.refine import _resolve_model, shipped_weights_path
+
+    warnings.simplefilter("ignore")  # open shapes warn that their global sign is a guess; unoriented here
+    torch.set_num_threads(a.threads)
+    t0 = time.time()
+    val_names = a.val_names.split(",")
+    train_names = [s.name for s in protocol.list_shapes("train") if s.name not in set(val_names)]
+    variants, seeds = a.variants.split(","), [int(s) for s in a.seeds.split(",")]
+    progress = not a.no_progress
+    train = _samples(train_names, variants, seeds, a.queries, a.cache, False, progress)
+    val = _samples(val_names, variants, [0], a.queries, a.cache, True, progress)
+    cat = [np.concatenate([t[i] for t in train]) for i in (2, 3, 4, 5)]
+    sel = fit_selector(*cat, hidden=a.hidden, steps=a.steps, seed=a.seed, progress=progress)
+    rows = {}
+    with torch.inference_mode():
+        for shape, variant, n, f, init, g in val:
+            out = sel(*(torch.from_numpy(np.asarray(x, np.float32)) for x in (n, f, init))).double().numpy()
+            rows.setdefault(variant, []).append((_rmse_u(init, g), _rmse_u(out, g)))
+    table = ["| variant | init | selector | selector / init | per shape (" + ", ".join(val_names) + ") |",
+             "|---|---|---|---|---|"]
+    for v in variants:
+        r = np.array(rows[v])
+        table.append(f"| {v} | {r[:, 0].mean():.3f} | {r[:, 1].mean():.3f} | {r[:, 1].mean() / r[:, 0].mean():.4f} | "
+                     + ", ".join(f"{x:.3f}" for x in r[:, 1] / r[:, 0]) + " |")
+    print("\n".join(table))
+    net = _resolve_model(None if a.model == "shipped" else a.model)
+    src = shipped_weights_path() if a.model == "shipped" else Path(a.model)
+    if src.suffix == "":
+        src = shipped_weights_path(a.model)
+    with safe_open(str(src), "pt") as fh:  # keep what the source file records about its network
+        kept = json.loads((fh.metadata() or {}).get("extra", "{}"))
+    new = OCMGNet(replace(net.config, scale_hidden=a.hidden))
+    state = {k: v for k, v in net.state_dict().items() if not k.startswith("scale_selector.")}
+    state.update({f"scale_selector.{k}": v for k, v in sel.state_dict().items()})
+    new.load_state_dict(state, strict=True)
+    extra = {**{k: v for k, v in kept.items() if k != "scale_selector"}, "scale_selector": {
+        "command": "python scripts/train_scale_selector.py " + " ".join(argv if argv is not None else
+                                                                         __import__("sys").argv[1:]),
+        "train_shapes": train_names, "val_shapes": val_names, "variants": variants, "seeds": seeds,
+        "queries_per_cloud": a.queries, "train_queries": int(len(cat[0])), "steps": a.steps, "seed": a.seed,
+        "minutes": round((time.time() - t0) / 60, 1), "validation": table}}
+    digest = save_weights(new, a.out, extra=extra)
+    print(f"wrote {a.out} (sha256 {digest[:12]}...) in {(time.time() - t0) / 60:.1f} min")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
