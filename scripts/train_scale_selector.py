@@ -17,6 +17,7 @@ selector inside (config ``scale_hidden``), its ``.json`` and ``.sha256``.
 from __future__ import annotations
 
 import argparse
+import sys
 import time
 import warnings
 from dataclasses import replace
@@ -25,20 +26,19 @@ import numpy as np
 
 
 def _rmse_u(n: np.ndarray, g: np.ndarray) -> float:
-    c = np.abs(np.einsum("ij,ij->i", n, g)).clip(0, 1)
-    return float(np.sqrt(np.mean(np.degrees(np.arccos(c)) ** 2)))
+    from ocmg_o3d.eval.metrics import angle_errors, rmse
+
+    return rmse(angle_errors(n, g, oriented=False))
 
 
 def _samples(names, variants, seeds, queries, cache, eval_subset, progress):
     """Per cloud: (shape, variant, fit normals, features, initial normals, targets) at its queries."""
-    from pathlib import Path
-
     from tqdm import tqdm
 
     from ocmg_o3d.eval import protocol
-    from ocmg_o3d.initializer import estimate_initial_normals, noise_statistic
+    from ocmg_o3d.initializer import noise_statistic
     from ocmg_o3d.net.scales import multiscale_fits
-    from ocmg_o3d.net.training import _cache_key
+    from ocmg_o3d.net.training import cached_initial_normals
 
     shapes = protocol.list_shapes("train", names=names)
     out = []
@@ -47,18 +47,8 @@ def _samples(names, variants, seeds, queries, cache, eval_subset, progress):
             for shape in shapes:
                 for s in protocol.make_variants(shape, variants, n_points=100_000, seed=seed):
                     p = s.points
-                    init = None
-                    path = None
-                    if cache:  # the same cache as ocmg-o3d train --cache (initial normals without sign repair)
-                        key = _cache_key(s.shape, s.variant, len(p), seed, float(p[:8].sum()))
-                        path = Path(cache) / f"{s.shape}_{s.variant}_{key}.npy"
-                        if path.is_file():
-                            init = np.load(path)
-                    if init is None:
-                        init = estimate_initial_normals(p, seed=seed)
-                        if path is not None:
-                            path.parent.mkdir(parents=True, exist_ok=True)
-                            np.save(path, init)
+                    # the cache of ocmg-o3d train --cache: initial normals without sign repair, as in training
+                    init = cached_initial_normals(s, seed=seed, cache_dir=cache, sign_repair=False)
                     noise = noise_statistic(np.unique(p, axis=0), seed=seed)
                     q = (protocol.eval_subset(len(p)) if eval_subset else
                          np.random.default_rng([seed, 7]).choice(len(p), min(queries, len(p)), replace=False))
@@ -130,8 +120,7 @@ def main(argv=None) -> int:
     state.update({f"scale_selector.{k}": v for k, v in sel.state_dict().items()})
     new.load_state_dict(state, strict=True)
     extra = {**{k: v for k, v in kept.items() if k != "scale_selector"}, "scale_selector": {
-        "command": "python scripts/train_scale_selector.py " + " ".join(argv if argv is not None else
-                                                                         __import__("sys").argv[1:]),
+        "command": "python scripts/train_scale_selector.py " + " ".join(sys.argv[1:] if argv is None else argv),
         "train_shapes": train_names, "val_shapes": val_names, "variants": variants, "seeds": seeds,
         "queries_per_cloud": a.queries, "train_queries": int(len(cat[0])), "steps": a.steps, "seed": a.seed,
         "minutes": round((time.time() - t0) / 60, 1), "validation": table}}

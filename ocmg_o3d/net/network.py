@@ -51,7 +51,8 @@ class OCMGConfig:
     ``scale_hidden > 0`` adds a per-point scale selector
     (:class:`ocmg_o3d.net.scales.ScaleSelector`, that many hidden units): before
     the patches are built, each initial normal is replaced by a learned blend of
-    it and plane fits of 16 to 512 points (same side); ``0``: none.
+    it and 11 plane fits, from the 16 nearest points to wide smooth neighbourhoods
+    (same side); ``0``: none.
     """
 
     name: str = "paper"

@@ -20,7 +20,7 @@ from typing import Sequence
 
 import numpy as np
 
-__all__ = ["TrainSettings", "INIT_SIGNS", "TARGETS", "recorded_settings", "random_signs", "default_val_names",
+__all__ = ["TrainSettings", "INIT_SIGNS", "cached_initial_normals", "TARGETS", "recorded_settings", "random_signs", "default_val_names",
            "load_training_clouds", "load_scan_clouds", "train"]
 
 
@@ -141,7 +141,6 @@ def load_training_clouds(source: str, *, variants: Sequence[str], n_points: int,
     from tqdm import tqdm
 
     from ..eval import pcpnet, protocol
-    from ..initializer import estimate_initial_normals
     from .patches import prepare_cloud
 
     if source.startswith("pcpnet:"):
@@ -157,20 +156,7 @@ def load_training_clouds(source: str, *, variants: Sequence[str], n_points: int,
         total = len(shapes) * len(variants)
     clouds = []
     for s in tqdm(it, total=total, desc="initial normals", disable=not progress):
-        init = None
-        path = None
-        if cache_dir is not None:
-            parts = (s.shape, s.variant, n_points, seed, float(s.points[:8].sum())) + (
-                ("sign_repair",) if init_sign_repair else ())  # keys of caches written before the repair stay valid
-            key = _cache_key(*parts)
-            path = Path(cache_dir) / f"{s.shape}_{s.variant}_{key}.npy"
-            if path.is_file():
-                init = np.load(path)
-        if init is None:
-            init = estimate_initial_normals(s.points, sign_repair=init_sign_repair, seed=seed)
-            if path is not None:
-                path.parent.mkdir(parents=True, exist_ok=True)
-                np.save(path, init)
+        init = cached_initial_normals(s, seed=seed, cache_dir=cache_dir, sign_repair=init_sign_repair)
         name = f"{s.shape}/{s.variant}"
         if init_signs == "random":
             init = random_signs(init, name, seed)
@@ -180,6 +166,40 @@ def load_training_clouds(source: str, *, variants: Sequence[str], n_points: int,
             c = prepare_cloud(s.points, init, clean_points=s.clean_points, clean_normals=s.clean_normals, name=name)
         clouds.append(c)
     return clouds
+
+
+def cached_initial_normals(sample, *, seed: int, cache_dir=None, sign_repair: bool = False) -> np.ndarray:
+    """:func:`ocmg_o3d.initializer.estimate_initial_normals` of a protocol sample, read from / written to
+    ``cache_dir`` (``ocmg-o3d train --cache``) when given.
+
+    Parameters
+    ----------
+    sample : protocol sample
+        Its ``shape``, ``variant`` and ``points`` ``(N, 3)`` name the cache file.
+    seed : int
+    cache_dir : str or Path, optional
+        No caching when None.
+    sign_repair : bool, default False
+        Passed to the initialiser; part of the cache key (keys written before the repair existed stay valid).
+
+    Returns
+    -------
+    ndarray, shape (N, 3), float64
+    """
+    from ..initializer import estimate_initial_normals
+
+    path = None
+    if cache_dir is not None:
+        parts = (sample.shape, sample.variant, len(sample.points), seed, float(sample.points[:8].sum())) + (
+            ("sign_repair",) if sign_repair else ())
+        path = Path(cache_dir) / f"{sample.shape}_{sample.variant}_{_cache_key(*parts)}.npy"
+        if path.is_file():
+            return np.load(path)
+    init = estimate_initial_normals(sample.points, sign_repair=sign_repair, seed=seed)
+    if path is not None:
+        path.parent.mkdir(parents=True, exist_ok=True)
+        np.save(path, init)
+    return init
 
 
 def load_scan_clouds(source: str, *, views: int = 3, merged: int = 1, merged_views: int = 3,
