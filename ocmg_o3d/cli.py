@@ -341,8 +341,9 @@ def _train(a) -> int:
         if val_names:
             val += training.load_scan_clouds(a.data, names=val_names, **scan_opts)
     st = training.TrainSettings(config=a.config, steps=a.steps, batch_size=a.batch_size, lr=a.lr, seed=a.seed,
-                                checkpoint_minutes=a.checkpoint_minutes, val_every=a.val_every, device=a.device,
-                                init_signs=a.init_signs, targets=a.targets, init_from=a.init_from)
+                                checkpoint_minutes=a.checkpoint_minutes, val_every=a.val_every,
+                                val_queries=a.val_queries, device=a.device, init_signs=a.init_signs,
+                                targets=a.targets, init_from=a.init_from)
     print(f"training {a.config} on {len(clouds)} clouds, validating on {len(val)} "
           f"({', '.join(val_names) or 'none'}); settings {asdict(st)}", flush=True)
     res = training.train(clouds, a.out, st, val_clouds=val, resume=a.resume, max_minutes=a.max_minutes)
@@ -517,6 +518,7 @@ def _parser() -> argparse.ArgumentParser:
     t.add_argument("--names", default="", help="comma-separated subset of the shapes (default: all)")
     t.add_argument("--val-names", default="", help="held-apart shapes (default: every 8th by name)")
     t.add_argument("--val-every", type=int, default=1000)
+    t.add_argument("--val-queries", type=int, default=500, help="seeded query points per validation cloud")
     t.add_argument("--checkpoint-minutes", type=float, default=5.0)
     t.add_argument("--max-minutes", type=float, default=None)
     t.add_argument("--resume", action="store_true")

@@ -228,7 +228,7 @@ def test_overfits_a_handful_of_patches():
     net = OCMGNet(CPU)
     opt = torch.optim.Adam(net.parameters(), lr=2e-3)
     hist = []
-    for _ in range(120):
+    for _ in range(60):  # measured loss: 0.48 at step 10, 0.08 at 60, 0.05 at 120
         out = net(x["patch"], x["sample"], x["init"])
         loss, terms = losses.total_loss(out, x["target"], x["patch"][:, : net.n_kept()])
         opt.zero_grad()
@@ -300,7 +300,8 @@ def test_resume_after_kill_9(tmp_path):
 
     args = [sys.executable, "-m", "ocmg_o3d", "train", "--data", "analytic", "--val-names", "torus_analytic",
             "--variants", "clean,med", "--points", "1500", "--steps", "12", "--batch-size", "8",
-            "--val-every", "0", "--checkpoint-minutes", "0", "--cache", str(tmp_path / "cache"), "--threads", "1"]
+            "--val-every", "0", "--val-queries", "50", "--checkpoint-minutes", "0", "--cache", str(tmp_path / "cache"),
+            "--threads", "1"]
     full = subprocess.run(args + ["--out", str(tmp_path / "full")], capture_output=True, text=True, timeout=600)
     assert full.returncode == 0, full.stderr[-2000:]
     proc = subprocess.Popen(args + ["--out", str(tmp_path / "killed")], stdout=subprocess.DEVNULL,
@@ -343,7 +344,7 @@ def test_training_from_pcpnet_folder_and_cli(tmp_path):
     assert (np.einsum("ij,ij->i", clouds[1].target, s.normals) > 0.99).mean() > 0.99
     r = subprocess.run([sys.executable, "-m", "ocmg_o3d", "train", "--data", "analytic", "--val-names",
                         "torus_analytic", "--variants", "clean,med", "--points", "1500", "--steps", "3",
-                        "--batch-size", "8", "--val-every", "2", "--out", str(tmp_path / "run")],
+                        "--batch-size", "8", "--val-every", "2", "--val-queries", "50", "--out", str(tmp_path / "run")],
                        capture_output=True, text=True, timeout=600)
     assert r.returncode == 0, r.stderr[-3000:]
     assert (tmp_path / "run" / "model.safetensors").is_file() and (tmp_path / "run" / "model.sha256").is_file()
@@ -442,3 +443,21 @@ def test_fine_tune_starts_from_the_given_weights(tmp_path):
         training.train(clouds, tmp_path / "bad", training.TrainSettings(
             config="paper", steps=1, batch_size=8, clouds_per_batch=1, val_every=0, init_from=base["weights"]),
             progress=False)
+
+
+def test_validation_in_chunks_equals_one_pass(monkeypatch):
+    """The validation runs the network on chunks of queries (memory, time); the numbers are those of one pass."""
+    from ocmg_o3d.net import training
+
+    torch.manual_seed(0)
+    net = OCMGNet(TINY)
+    _, c = _cloud(n=1500)
+    settings = training.TrainSettings(val_queries=120)
+    chunked = training._validate(net, [c], settings, "cpu")
+    assert training._VAL_CHUNK < settings.val_queries
+    monkeypatch.setattr(training, "_VAL_CHUNK", 10 ** 6)
+    whole = training._validate(net, [c], settings, "cpu")
+    assert chunked.keys() == whole.keys()
+    for k in whole:
+        assert abs(chunked[k] - whole[k]) < 1e-6, f"{k}: {chunked[k]:.8f} in chunks vs {whole[k]:.8f} in one pass"
+    assert net.training, "validation left the network in eval mode"

@@ -332,6 +332,10 @@ def _lr_lambda(total: int):
     return lambda s: 0.5 * (1.0 + math.cos(math.pi * min(s, total) / max(total, 1)))
 
 
+#: queries per forward pass of the validation
+_VAL_CHUNK = 50
+
+
 def _validate(net, clouds, settings: TrainSettings, device) -> dict:
     """Unoriented / oriented RMSE of the network and of the initial normals on fixed queries.
 
@@ -349,9 +353,14 @@ def _validate(net, clouds, settings: TrainSettings, device) -> dict:
             q = rng.choice(len(c.points), size=min(settings.val_queries, len(c.points)), replace=False)
             b = build_batch(c, q, net.config.n_patch, net.config.n_sample, rng=rng, with_target=True,
                             n_point_init=net.n_point_init())
-            out = net(*(torch.from_numpy(b[k]).to(device) for k in ("patch", "sample", "init")),
-                      torch.from_numpy(b["point_init"]).to(device) if "point_init" in b else None)
-            n = out["normal"].double().cpu().numpy()
+            # the batch is built once (same random draws for any chunk size) and run in chunks: one
+            # forward of all the queries grew superlinearly (500 queries of a 1,500-point cloud took 23 s
+            # in one pass, 1.5 s per 50)
+            n = np.concatenate([
+                net(*(torch.from_numpy(b[k][lo:lo + _VAL_CHUNK]).to(device) for k in ("patch", "sample", "init")),
+                    torch.from_numpy(b["point_init"][lo:lo + _VAL_CHUNK]).to(device) if "point_init" in b
+                    else None)["normal"].double().cpu().numpy()
+                for lo in range(0, len(q), _VAL_CHUNK)])
             t = b["target"].astype(np.float64)
             ini = b["init"].astype(np.float64)
             ang["net_u"].append(angle_errors(n, t, oriented=False))
