@@ -48,8 +48,9 @@ def main(argv=None) -> int:
         ip, iters = ipsr_normals(s.points, init=init, max_iter=a.max_iter, return_iterations=True)
         seconds = time.perf_counter() - t0
         sign = np.where(np.einsum("ij,ij->i", init, ip) < 0, -1.0, 1.0)
+        ip_score = metrics.score(ip, s)
         row = {"shape": name, "variant": variant, "init_o": metrics.score(init, s).rmse_o,
-               "ipsr_u": metrics.score(ip, s).rmse_u, "ipsr_o": metrics.score(ip, s).rmse_o,
+               "ipsr_u": ip_score.rmse_u, "ipsr_o": ip_score.rmse_o,
                "init_dirs_ipsr_signs_o": metrics.score(init * sign[:, None], s).rmse_o,
                "iterations": int(iters), "seconds": seconds, "signs_changed": float((sign < 0).mean())}
         rows.append(row)

@@ -445,12 +445,15 @@ def test_fine_tune_starts_from_the_given_weights(tmp_path):
             progress=False)
 
 
-def test_validation_in_chunks_equals_one_pass(monkeypatch):
-    """The validation runs the network on chunks of queries (memory, time); the numbers are those of one pass."""
+@pytest.mark.parametrize("cfg", [TINY, CPU_P2P_RES.__class__(**{**CPU_P2P_RES.__dict__, **{
+    k: TINY.__dict__[k] for k in ("name", "qstn_widths", "qstn_fc")}})], ids=["tiny", "tiny-p2p-res"])
+def test_validation_in_chunks_equals_one_pass(monkeypatch, cfg):
+    """The validation runs the network on chunks of queries (memory, time); the numbers are those of one pass
+    (with and without the per-point initial normals of the patch-to-patch configs)."""
     from ocmg_o3d.net import training
 
     torch.manual_seed(0)
-    net = OCMGNet(TINY)
+    net = OCMGNet(cfg)
     _, c = _cloud(n=1500)
     settings = training.TrainSettings(val_queries=120)
     chunked = training._validate(net, [c], settings, "cpu")

@@ -353,14 +353,15 @@ def _validate(net, clouds, settings: TrainSettings, device) -> dict:
             q = rng.choice(len(c.points), size=min(settings.val_queries, len(c.points)), replace=False)
             b = build_batch(c, q, net.config.n_patch, net.config.n_sample, rng=rng, with_target=True,
                             n_point_init=net.n_point_init())
-            # the batch is built once (same random draws for any chunk size) and run in chunks: one
-            # forward of all the queries grew superlinearly (500 queries of a 1,500-point cloud took 23 s
-            # in one pass, 1.5 s per 50)
-            n = np.concatenate([
-                net(*(torch.from_numpy(b[k][lo:lo + _VAL_CHUNK]).to(device) for k in ("patch", "sample", "init")),
-                    torch.from_numpy(b["point_init"][lo:lo + _VAL_CHUNK]).to(device) if "point_init" in b
-                    else None)["normal"].double().cpu().numpy()
-                for lo in range(0, len(q), _VAL_CHUNK)])
+            # built once (the same random draws for any chunk size), run in chunks: one forward of all the
+            # queries grew superlinearly (two 1,500-point clouds, 500 queries each: 23.5 s, 10.5 s in chunks)
+            chunks = []
+            for lo in range(0, len(q), _VAL_CHUNK):
+                x = {k: torch.from_numpy(v[lo:lo + _VAL_CHUNK]).to(device) for k, v in b.items()
+                     if k in ("patch", "sample", "init", "point_init")}
+                out = net(x["patch"], x["sample"], x["init"], x.get("point_init"))
+                chunks.append(out["normal"].double().cpu().numpy())
+            n = np.concatenate(chunks)
             t = b["target"].astype(np.float64)
             ini = b["init"].astype(np.float64)
             ang["net_u"].append(angle_errors(n, t, oriented=False))
