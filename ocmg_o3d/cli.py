@@ -111,7 +111,7 @@ def _init(a) -> int:
     from .initializer import initial_normals
 
     full, bad, valid, vp, layout = _scan_input(a)
-    res = initial_normals(valid, viewpoint=vp, k=a.k, seed=a.seed)
+    res = initial_normals(valid, viewpoint=vp, k=a.k, poisson_signs=a.poisson_signs, seed=a.seed)
     _write_scan(a, full, bad, res, layout)
     print(f"wrote {a.output} ({len(bad)} points)")
     return 0
@@ -124,7 +124,8 @@ def _refine(a) -> int:
     init = "cloud" if a.init == "cloud" else None
     t0 = time.perf_counter()
     res = refine_normals(valid, viewpoint=vp, init=init, model=a.model, mode=a.mode, seed=a.seed,
-                         precision=a.precision, device=a.device, return_confidence=a.save_confidence, progress=True)
+                         precision=a.precision, device=a.device, return_confidence=a.save_confidence,
+                         poisson_signs=a.poisson_signs, progress=True)
     dt = time.perf_counter() - t0
     extra, said = None, ""
     if a.save_confidence:  # the sign heads run only for it (about a fifth of the network's time)
@@ -377,6 +378,11 @@ def _parser() -> argparse.ArgumentParser:
     from .eval.protocol import VARIANTS
 
 
+    def poisson_option(sp):
+        sp.add_argument("--poisson-signs", action="store_true",
+                        help="check the initialiser's signs against a Poisson surface (closed, low-noise clouds; "
+                             "about 10-20 s more per 100K points)")
+
     def scan_options(sp):
         sp.add_argument("--viewpoint", default=None,
                         help="sensor position x,y,z, 'up' (airborne: a sensor far above) or 'none'; default: the "
@@ -404,6 +410,7 @@ def _parser() -> argparse.ArgumentParser:
     i.add_argument("output")
     i.add_argument("--k", type=int, default=None, help="PCA neighbours (default: from the data)")
     i.add_argument("--seed", type=int, default=0)
+    poisson_option(i)
     scan_options(i)
     i.set_defaults(func=_init)
     r = sub.add_parser("refine", help="write a cloud with OCMG-Net refined oriented normals")
@@ -420,6 +427,7 @@ def _parser() -> argparse.ArgumentParser:
     r.add_argument("--seed", type=int, default=0)
     r.add_argument("--save-confidence", action="store_true",
                    help="also store the per-point orientation confidence as attribute ocmg_confidence")
+    poisson_option(r)
     scan_options(r)
     r.set_defaults(func=_refine)
     rt = sub.add_parser("refine-tiles", help="orient a folder of tiles (or one large file, split) on Dask "

@@ -28,7 +28,14 @@ Pipeline, all in float64 on a recentred, unit-diagonal copy of the points:
    one of them wrong. The output normals are cut into regions joined by
    confident, agreeing, along-surface neighbour pairs; whole regions are
    flipped while that raises the agreement with their neighbours, and each
-   component is made to point outward again (step 5).
+   component is made to point outward again (step 5);
+8. Poisson sign check (``poisson_signs=True``, off by default;
+   :mod:`ocmg_o3d.poisson_check`), on clouds whose noise statistic is at most
+   0.28 and whose components all enclose a volume: a few iPSR iterations on a
+   20,000-point sample, started from these normals, give a closed surface
+   oriented by the majority; points whose normal disagrees firmly with it are
+   reversed, the sign repair (step 7) runs again to spread those fixes over
+   their regions, and each component is made to point outward again.
 """
 
 from __future__ import annotations
@@ -66,6 +73,10 @@ _REPAIR_CHUNK = 1 << 20
 #: low-noise and density variants (PCA k 12-40 there) and hurt the med / high ones (k 171-273), where
 #: neighbour pairs no longer tell along-surface from across; 0.28 maps to k = 86 (choose_k)
 _REPAIR_MAX_NOISE = 0.28
+#: the Poisson sign check's gate: the noise statistic at most this (calibrated on the train split), at least this
+#: many distinct points
+_POISSON_MAX_NOISE = 0.28
+_POISSON_MIN_POINTS = 2000
 #: isolated points: a k-NN edge (k = _GRAPH_K) is kept while no longer than this times the smaller of its two
 #: points' k-th neighbour distances; groups of fewer than _GRAPH_K points it leaves apart are isolated
 _ISOLATION_RATIO = 4.0
@@ -105,12 +116,15 @@ class InitInfo:
     orientation : str
         How the global signs were chosen: ``"viewpoint"`` (each normal faces
         the given sensor), ``"outward"`` (every component encloses a volume
-        and points out of it), ``"origin"`` (every normal faces the origin,
+        and points out of it), ``"origin"`` (every normal on an open
+        component faces the origin,
         which passed as the sensor: a cloud stored in its camera's frame) or
         ``"guess"`` (open surfaces, no sensor: consistent, but the global
         sign is a guess; an :class:`OrientationWarning` says so).
     open_points : int
         Points on components that do not enclose a volume.
+    poisson_points : int
+        Points whose sign the Poisson sign check changed (0 when it did not run).
     """
 
     k: int
@@ -123,6 +137,7 @@ class InitInfo:
     n_isolated: int = 0
     orientation: str = "outward"
     open_points: int = 0
+    poisson_points: int = 0
 
 
 def noise_statistic(points: np.ndarray, *, seed: int = 0, n_queries: int = 2000,
@@ -332,8 +347,8 @@ def _pca_o3d(points: np.ndarray, k: int) -> np.ndarray:
 
 
 def estimate_initial_normals(points, *, viewpoint=None, k: int | None = None, k_mst: int | None = None,
-                             k_orient: int | None = None, sign_repair: bool = True, seed: int = 0,
-                             return_info: bool = False):
+                             k_orient: int | None = None, sign_repair: bool = True, poisson_signs: bool = False,
+                             seed: int = 0, return_info: bool = False):
     """Oriented PCA + MST normals for an ``(N, 3)`` array.
 
     Parameters
@@ -365,9 +380,16 @@ def estimate_initial_normals(points, *, viewpoint=None, k: int | None = None, k_
         most 0.28 (PCA ``k`` of about 86 or less), below which it helped on
         the train split and above which it hurt. ``False`` gives the
         initialiser the shipped model was trained with.
+    poisson_signs : bool, default False
+        Check the signs against a Poisson surface fitted from them
+        (:mod:`ocmg_o3d.poisson_check`) and reverse the points that disagree
+        firmly; mainly regions the MST reversed behind thin walls. Applied
+        only when every component encloses a volume and the noise statistic
+        is at most 0.28; costs about 10-20 s per cloud (BENCHMARKS.md
+        section 4).
     seed : int, default 0
-        Seeds the query sample of the noise statistic and the jitter of the
-        MST copy.
+        Seeds the query sample of the noise statistic, the jitter of the
+        MST copy and the Poisson check's sample.
     return_info : bool, default False
         Also return an :class:`InitInfo`.
 
@@ -385,16 +407,17 @@ def estimate_initial_normals(points, *, viewpoint=None, k: int | None = None, k_
         collinear, or a non-positive ``k``.
     """
     res = _validated_initial(as_points(points, min_points=3), viewpoint=viewpoint, k=k, k_mst=k_mst,
-                             k_orient=k_orient, sign_repair=sign_repair, seed=seed)
+                             k_orient=k_orient, sign_repair=sign_repair, poisson_signs=poisson_signs, seed=seed)
     return (res.normals, res.info) if return_info else res.normals
 
 
-def _validated_initial(pts: np.ndarray, *, viewpoint, k, k_mst, k_orient, sign_repair, seed) -> _Oriented:
+def _validated_initial(pts: np.ndarray, *, viewpoint, k, k_mst, k_orient, sign_repair, seed,
+                       poisson_signs: bool = False) -> _Oriented:
     """The rest of the public functions' validation on ``as_points`` output, then :func:`_initial_normals`."""
     check_spans_plane(pts)
     _check_sizes(k=k, k_mst=k_mst, k_orient=k_orient)
     return _initial_normals(pts, k=k, k_mst=k_mst, k_orient=k_orient, sign_repair=sign_repair, seed=seed,
-                            rays=as_view_rays(viewpoint, pts))
+                            rays=as_view_rays(viewpoint, pts), poisson_signs=bool(poisson_signs))
 
 
 def _check_sizes(**sizes) -> None:
@@ -478,7 +501,7 @@ class _Oriented:
 def _initial_normals(pts: np.ndarray, *, k: int | None = None, k_mst: int | None = None,
                      k_orient: int | None = None, sign_repair: bool = True, seed: int = 0,
                      rays: np.ndarray | None = None, drop_isolated: bool = True,
-                     origin_rule: bool = True) -> _Oriented:
+                     origin_rule: bool = True, poisson_signs: bool = False) -> _Oriented:
     """:func:`estimate_initial_normals` on validated input: points finite ``(N, 3) float64``, N >= 3,
     spanning a plane; ``rays`` ``None`` or unit ``(N, 3)`` directions toward each point's sensor.
 
@@ -503,7 +526,8 @@ def _initial_normals(pts: np.ndarray, *, k: int | None = None, k_mst: int | None
         iso = _isolated(uq, dist, nbrs)[inverse]
         if iso.any():
             sub = _initial_normals(pts[~iso], k=k, k_mst=k_mst, k_orient=k_orient, sign_repair=sign_repair,
-                                   seed=seed, rays=None if rays is None else rays[~iso], origin_rule=origin_rule)
+                                   seed=seed, rays=None if rays is None else rays[~iso], origin_rule=origin_rule,
+                                   poisson_signs=poisson_signs)
             normals, guess = fill_isolated(pts, ~iso, sub.normals, sub.guess)
             out_rays = None
             if rays is not None:
@@ -515,7 +539,7 @@ def _initial_normals(pts: np.ndarray, *, k: int | None = None, k_mst: int | None
             return _Oriented(normals, replace(sub.info, n_isolated=sub.info.n_isolated + int(iso.sum())),
                              out_rays, guess)
     stat = float("nan")
-    if k is None or (sign_repair and rays is None):
+    if k is None or ((sign_repair or poisson_signs) and rays is None):
         stat = noise_statistic(uq, seed=seed)
     if k is None:
         k = choose_k(stat, n)
@@ -573,20 +597,39 @@ def _initial_normals(pts: np.ndarray, *, k: int | None = None, k_mst: int | None
                 normals[sel] = -normals[sel]
                 flipped += 1
         repaired = int(np.count_nonzero(np.einsum("ij,ij->i", normals, before) < 0))
+    checked = 0
+    if poisson_signs and stat <= _POISSON_MAX_NOISE and closed.all() and n >= _POISSON_MIN_POINTS:
+        from .poisson_check import poisson_signs as check_signs
+
+        before = normals.copy()
+        normals *= check_signs(uq, normals, seed=seed)[:, None]
+        # the surface fixes a reversed region from its rim inward; the repair then flips the rest of it (on
+        # the train split: mean oriented RMSE 12.61 -> 11.87 alone, 11.02 with the repair, none worse by
+        # more than 0.3 deg with it, two by more than 1 deg without)
+        normals *= repair_signs(uq, normals, neighbors=nbrs)[:, None]
+        for sel in members:
+            if not _outward(uq[sel], normals[sel], area[sel]):
+                normals[sel] = -normals[sel]
+                flipped += 1
+        checked = int(np.count_nonzero(np.einsum("ij,ij->i", normals, before) < 0))
     open_pts = ~closed[label]
     orientation = "outward"
     guess = np.zeros(n, dtype=bool)
     out_rays = None
     origin = -centre / scale  # the file's origin, in the normalised frame
-    # a cloud stored in its camera's frame: every point faces the origin, closed or not (a closed object
-    # seen from outside is not one-sided, so it never passes)
+    # a cloud stored in its camera's frame: every point of an open component faces the origin. Closed
+    # components keep pointing outward: one view cannot hold a closed surface (what a camera sees faces it,
+    # and such a surface has a vector area of at least cos(field of view) of its area, so it is open), and
+    # a closed object the check passed is seen from outside (the train split's bunny, stored above its own
+    # origin, passed it and turned 74 % of its normals inward)
     ok, stats = origin_is_sensor(uq, normals, area, label, origin=origin)
-    if ok and origin_rule:
+    if ok and origin_rule and open_pts.any():
         # per point: a sensor saw it (at grazing incidence too, where a PCA normal tilted past the ray is a
         # few degrees off when flipped to face it, not 180)
-        normals = face(normals, origin - uq)
+        normals[open_pts] = face(normals[open_pts], origin - uq[open_pts])
         orientation = "origin"
         out_rays = -pts / np.maximum(np.linalg.norm(pts, axis=1), np.finfo(float).tiny)[:, None]
+        out_rays[~open_pts[inverse]] = 0.0  # no sensor decides a closed component's points
     elif open_pts.any():
         # no sensor: each open component keeps the MST's consistent orientation, turned outward: a guess
         guess = open_pts
@@ -600,7 +643,7 @@ def _initial_normals(pts: np.ndarray, *, k: int | None = None, k_mst: int | None
             OrientationWarning, stacklevel=4)  # the caller of estimate_initial_normals / initial_normals
     out = normals[inverse]
     info = InitInfo(k, k_mst, stat, n, int(n_comp), flipped, repaired, orientation=orientation,
-                    open_points=int(open_pts[inverse].sum()))
+                    open_points=int(open_pts[inverse].sum()), poisson_points=checked)
     return _Oriented(out, info, out_rays, guess[inverse])
 
 
@@ -618,7 +661,8 @@ def _encloses(normals: np.ndarray, area: np.ndarray) -> bool:
 
 
 def initial_normals(pcd, *, viewpoint=None, k: int | None = None, k_mst: int | None = None,
-                    k_orient: int | None = None, sign_repair: bool = True, seed: int = 0):
+                    k_orient: int | None = None, sign_repair: bool = True, poisson_signs: bool = False,
+                    seed: int = 0):
     """Oriented initial normals of a point cloud: data-driven PCA + MST.
 
     Parameters
@@ -637,6 +681,9 @@ def initial_normals(pcd, *, viewpoint=None, k: int | None = None, k_mst: int | N
         Repair the signs of regions that disagree with their surroundings
         (thin walls) on clouds of low noise, see
         :func:`estimate_initial_normals`.
+    poisson_signs : bool, default False
+        Check the signs against a Poisson surface (closed, low-noise clouds),
+        see :func:`estimate_initial_normals`.
     seed : int, default 0
 
     Returns
@@ -655,5 +702,5 @@ def initial_normals(pcd, *, viewpoint=None, k: int | None = None, k_mst: int | N
     from ._o3d import cloud_points, with_normals
 
     res = _validated_initial(cloud_points(pcd, min_points=3), viewpoint=viewpoint, k=k, k_mst=k_mst,
-                             k_orient=k_orient, sign_repair=sign_repair, seed=seed)
+                             k_orient=k_orient, sign_repair=sign_repair, poisson_signs=poisson_signs, seed=seed)
     return with_normals(pcd, res.normals)

@@ -149,7 +149,7 @@ def refine_normals_array(points, *, viewpoint=None, init=None, model=None, mode:
                          batch_size: int = DEFAULT_BATCH,
                          seed: int = 0, flip_margin: float = FLIP_MARGIN, max_tile_points: int | None = 500_000,
                          precision: str = "float32", device: str = "cpu", return_confidence: bool = True,
-                         progress: bool = False):
+                         poisson_signs: bool = False, progress: bool = False):
     """Refine oriented normals of an ``(N, 3)`` array.
 
     Parameters
@@ -218,6 +218,10 @@ def refine_normals_array(points, *, viewpoint=None, init=None, model=None, mode:
         global subsample, whose only output the confidence is: the same
         normals, the refinement 17-27 % faster on two 100K clouds
         (BENCHMARKS.md section 5).
+    poisson_signs : bool, default False
+        With the built-in initialiser (``init=None``), check its signs
+        against a Poisson surface first (closed, low-noise clouds only; see
+        :func:`ocmg_o3d.estimate_initial_normals`). Ignored with ``init``.
     progress : bool, default False
         Show a tqdm bar.
 
@@ -240,7 +244,8 @@ def refine_normals_array(points, *, viewpoint=None, init=None, model=None, mode:
     normals, conf = _refine_array(pts, *_validated(pts, init, viewpoint), model=model, mode=mode,
                                   batch_size=int(batch_size), seed=seed, flip_margin=float(flip_margin),
                                   max_tile_points=max_tile_points, precision=precision, progress=progress,
-                                  device=device, confidence=bool(return_confidence))
+                                  device=device, confidence=bool(return_confidence),
+                                  poisson_signs=bool(poisson_signs))
     return (normals, conf) if return_confidence else normals
 
 
@@ -294,7 +299,8 @@ def _check_options(*, mode, batch_size, flip_margin, max_tile_points, precision)
 
 def _refine_array(pts: np.ndarray, init: np.ndarray | None, rays: np.ndarray | None, *, model, mode: str,
                   batch_size: int, seed: int, flip_margin: float, max_tile_points: int | None, precision: str,
-                  progress: bool, device: str = "cpu", origin_rule: bool = True, confidence: bool = True):
+                  progress: bool, device: str = "cpu", origin_rule: bool = True, confidence: bool = True,
+                  poisson_signs: bool = False):
     """:func:`refine_normals_array` on validated input: ``pts`` finite ``(N, 3) float64`` spanning a plane,
     ``init`` None or unit ``(N, 3) float64``, ``rays`` None or unit directions toward each point's sensor,
     options checked. Returns ``(normals, confidence)``; the confidence is ``None`` when not asked for (and
@@ -302,7 +308,7 @@ def _refine_array(pts: np.ndarray, init: np.ndarray | None, rays: np.ndarray | N
     net = _inference_net(_resolve_model(model)).to(device)
     if max_tile_points is None or len(pts) <= max_tile_points:
         return _refine_cloud(pts, init, net, mode, batch_size, seed, flip_margin, progress, precision=precision,
-                             rays=rays, origin_rule=origin_rule, confidence=confidence)
+                             rays=rays, origin_rule=origin_rule, confidence=confidence, poisson_signs=poisson_signs)
     from .tiling import patch_margin, process_in_tiles
 
     margin = patch_margin(pts, net.config.n_patch, seed=seed)
@@ -310,7 +316,7 @@ def _refine_array(pts: np.ndarray, init: np.ndarray | None, rays: np.ndarray | N
     def one_tile(p, idx):
         nt, ct = _refine_cloud(p, None if init is None else init[idx], net, mode, batch_size, seed, flip_margin,
                                False, precision=precision, rays=None if rays is None else rays[idx],
-                               confidence=confidence)
+                               confidence=confidence, poisson_signs=poisson_signs)
         return nt, np.zeros(len(p)) if ct is None else ct
 
     normals, conf, _ = process_in_tiles(pts, one_tile, max_points=int(max_tile_points), margin=margin,
@@ -324,7 +330,7 @@ def _refine_array(pts: np.ndarray, init: np.ndarray | None, rays: np.ndarray | N
 
 def _refine_cloud(pts, init, net, mode, batch_size, seed, flip_margin, progress, *, parts: bool = False,
                   precision: str = "float32", rays: np.ndarray | None = None, origin_rule: bool = True,
-                  confidence: bool = True):
+                  confidence: bool = True, poisson_signs: bool = False):
     """:func:`refine_normals_array` on one validated cloud (or tile); ``init`` None or unit normals.
 
     Isolated points (:func:`ocmg_o3d.initializer.isolated_points`) are left
@@ -350,7 +356,7 @@ def _refine_cloud(pts, init, net, mode, batch_size, seed, flip_margin, progress,
         res = _refine_cloud(pts[keep], None if init is None else init[keep], net, mode, batch_size, seed,
                             flip_margin, progress, parts=parts, precision=precision,
                             rays=None if rays is None else rays[keep], origin_rule=origin_rule,
-                            confidence=confidence)
+                            confidence=confidence, poisson_signs=poisson_signs)
         res = fill_isolated(pts, keep, *res)
         if rays is not None and not parts:
             res[0][iso] = face(res[0][iso], rays[iso])
@@ -359,7 +365,8 @@ def _refine_cloud(pts, init, net, mode, batch_size, seed, flip_margin, progress,
         return res
     guess = None
     if init is None:
-        oriented = _initial_normals(pts, seed=seed, rays=rays, drop_isolated=False, origin_rule=origin_rule)
+        oriented = _initial_normals(pts, seed=seed, rays=rays, drop_isolated=False, origin_rule=origin_rule,
+                                    poisson_signs=poisson_signs)
         init, rays, guess = oriented.normals, oriented.rays, oriented.guess
     cfg = net.config
     cloud = prepared_cloud(pts, init)
@@ -506,7 +513,7 @@ def _apply_sensor(normals: np.ndarray, conf: np.ndarray | None, rays: np.ndarray
 def refine_normals(pcd, *, viewpoint=None, init=None, model=None, mode: str = "fast", batch_size: int = DEFAULT_BATCH,
                    seed: int = 0,
                    max_tile_points: int | None = 500_000, precision: str = "float32", device: str = "cpu",
-                   return_confidence: bool = False, progress: bool = False):
+                   return_confidence: bool = False, poisson_signs: bool = False, progress: bool = False):
     """Refined oriented normals for an Open3D cloud (OCMG-Net).
 
     Parameters
@@ -521,7 +528,7 @@ def refine_normals(pcd, *, viewpoint=None, init=None, model=None, mode: str = "f
     model : OCMGNet, str or path, optional
         Default: the shipped CPU model (``ocmg_o3d/weights``); ``"scans"`` or
         another name in :data:`SHIPPED_MODELS`, or a weights file.
-    mode, batch_size, seed, max_tile_points, precision, device, progress
+    mode, batch_size, seed, max_tile_points, precision, device, poisson_signs, progress
         See :func:`refine_normals_array`.
     return_confidence : bool, default False
         Also return the per-point orientation confidence ``(N,) float64``
@@ -550,6 +557,7 @@ def refine_normals(pcd, *, viewpoint=None, init=None, model=None, mode: str = "f
     normals, conf = _refine_array(pts, *_validated(pts, init, viewpoint), model=model, mode=mode,
                                   batch_size=int(batch_size), seed=seed, flip_margin=FLIP_MARGIN,
                                   max_tile_points=max_tile_points, precision=precision, progress=progress,
-                                  device=device, confidence=bool(return_confidence))
+                                  device=device, confidence=bool(return_confidence),
+                                  poisson_signs=bool(poisson_signs))
     out = with_normals(pcd, normals)
     return (out, conf) if return_confidence else out

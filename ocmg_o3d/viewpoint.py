@@ -74,7 +74,8 @@ def origin_is_sensor(points: np.ndarray, normals: np.ndarray, area: np.ndarray, 
     at least :data:`ONE_SIDED` of the area; (2) a field of
     view: the points lie in a cone of at most :data:`CAMERA_HALF_ANGLE` around their mean direction;
     (3) near: the origin is within :data:`MAX_DISTANCE` diagonals of the centroid. A closed object seen
-    from outside fails (1) (its far side faces away), a merged scan of an object stored around its own
+    from outside mostly fails (1) (its far side faces away; the initialiser never applies the rule to a
+    closed component, whatever this says), a merged scan of an object stored around its own
     centre fails (2), a survey tile fails (3). Not told apart: one view of a convex object stored around
     its own centre passes (from there its visible cap is one-sided and narrow) and is then turned
     inward; give such views their viewpoint (BENCHMARKS.md section 7 counts how often this happens).

@@ -88,6 +88,26 @@ def test_closed_shape_still_outward_without_warning():
     assert (np.einsum("ij,ij->i", n, v) > 0).mean() > 0.99
 
 
+def test_origin_rule_leaves_closed_components_outward(views, monkeypatch):
+    # the train split's bunny (closed, stored above its own origin) passed the origin check and had 74 % of
+    # its normals turned inward; a closed component keeps pointing outward even when the check passes
+    from ocmg_o3d import initializer
+
+    monkeypatch.setattr(initializer, "origin_is_sensor", lambda *a, **kw: (True, {}))
+    rng = np.random.default_rng(0)
+    v = rng.normal(size=(5000, 3))
+    v /= np.linalg.norm(v, axis=1, keepdims=True)
+    n, info, warned = _init(v + [0.0, 0.0, 1.5])  # a closed sphere the origin sees from outside
+    assert info.orientation == "outward" and not warned, info
+    assert (np.einsum("ij,ij->i", n, v) > 0).mean() > 0.99, (np.einsum("ij,ij->i", n, v) > 0).mean()
+    f = views["frame"]  # with an open frame beside it: the frame faces the origin, the sphere points out
+    p = np.concatenate([f.points, v * 0.05 + f.points.mean(axis=0) + [0.5, 0.0, 0.0]])
+    n, info, warned = _init(p)
+    assert info.orientation == "origin" and info.open_points == len(f.points), info
+    assert scans.facing(n[:len(f.points)], f.points, f.sensors) >= 97.0
+    assert (np.einsum("ij,ij->i", n[len(f.points):], v) > 0).mean() > 0.99
+
+
 def test_up_direction_for_airborne_terrain():
     rng = np.random.default_rng(1)
     xy = rng.uniform(0, 100, size=(20000, 2))

@@ -67,10 +67,10 @@ def ipsr_normals(points, *, init=None, k: int = 10, max_iter: int = 30, tol_deg:
     iterations : int
         Only with ``return_iterations``.
     """
-    import open3d as o3d
     from scipy.spatial import cKDTree
 
     from .._validation import as_normals, as_points, check_spans_plane
+    from ..poisson_check import face_normals_at_points, poisson_mesh
 
     pts = as_points(points, min_points=10)
     check_spans_plane(pts)
@@ -88,21 +88,10 @@ def ipsr_normals(points, *, init=None, k: int = 10, max_iter: int = 30, tol_deg:
     top = max(1, int(round(0.001 * n)))
     it = 0
     for it in range(1, int(max_iter) + 1):
-        pc = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(q))
-        pc.normals = o3d.utility.Vector3dVector(normals)
-        mesh, _ = o3d.geometry.TriangleMesh.create_from_point_cloud_poisson(
-            pc, depth=depth, point_weight=float(point_weight), n_threads=int(n_threads))
-        v = np.asarray(mesh.vertices)
-        f = np.asarray(mesh.triangles)
+        v, f = poisson_mesh(q, normals, depth=depth, point_weight=point_weight, n_threads=n_threads)
         if len(f) == 0:
             break
-        a, b, c = v[f[:, 0]], v[f[:, 1]], v[f[:, 2]]
-        cross = np.cross(b - a, c - a)  # |cross| = 2 area; direction: the face normal
-        _, nearest = tree.query((a + b + c) / 3.0, k=min(int(k), n))
-        nearest = nearest.reshape(len(f), -1)
-        acc = np.zeros((n, 3))
-        for j in range(nearest.shape[1]):
-            np.add.at(acc, nearest[:, j], cross)
+        acc = face_normals_at_points(v, f, tree, n, k=k)
         norm = np.linalg.norm(acc, axis=1)
         new = normals.copy()
         got = norm > 0

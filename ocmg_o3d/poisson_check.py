@@ -1,0 +1,133 @@
+"""Poisson check of oriented normals' signs (array core; an option of the initialiser).
+
+Hoppe's MST propagates a sign from neighbour to neighbour, so one wrong step
+(a wall thinner than the neighbourhood, two sheets close together) reverses
+everything behind it. A screened Poisson surface is a global fit: started
+from normals that are right on most of the surface, a few iterations of
+iPSR (Hou et al. 2022; :mod:`ocmg_o3d.eval.ipsr`) turn it into a closed
+surface whose faces are oriented by the majority. This module runs those
+iterations on a seeded subsample, then lets every point of the full cloud
+compare its normal with the area-weighted normal of the final surface's
+faces that have it among their nearest points: a cosine in ``[-1, 1]``, its
+*vote*. Points whose vote is below ``-min_vote`` are reversed.
+
+A few iterations fix a reversed region from its rim inward, not all of it;
+the initialiser therefore runs its region-wise sign repair
+(:func:`ocmg_o3d.initializer.repair_signs`) after this check, which flips
+the rest of such a region. It assumes a closed surface (Poisson closes
+every surface it fits), so the initialiser applies it only to clouds whose
+components all enclose a volume, and only at low noise (where the subsample
+still resolves thin walls).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+__all__ = ["poisson_votes", "poisson_signs", "face_normals_at_points"]
+
+#: subsample the Poisson iterations run on, their octree depth and number, and the vote below which a
+#: sign is reversed (calibrated on the train split: BENCHMARKS.md section 4)
+N_SAMPLE = 20_000
+DEPTH = 8
+MAX_ITER = 4
+MIN_VOTE = 0.3
+
+
+def poisson_mesh(points: np.ndarray, normals: np.ndarray, *, depth: int, point_weight: float = 2.0,
+                 n_threads: int = 1):
+    """Screened Poisson surface of oriented points (Open3D): ``(vertices (V, 3), triangles (F, 3))``."""
+    import open3d as o3d
+
+    pc = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(np.ascontiguousarray(points, dtype=np.float64)))
+    pc.normals = o3d.utility.Vector3dVector(np.ascontiguousarray(normals, dtype=np.float64))
+    mesh, _ = o3d.geometry.TriangleMesh.create_from_point_cloud_poisson(
+        pc, depth=int(depth), point_weight=float(point_weight), n_threads=int(n_threads))
+    return np.asarray(mesh.vertices), np.asarray(mesh.triangles)
+
+
+def face_normals_at_points(vertices: np.ndarray, triangles: np.ndarray, tree, n: int, *, k: int = 10):
+    """Per point, the sum of the area-weighted normals of the faces that have it among their ``k`` nearest.
+
+    Parameters
+    ----------
+    vertices : ndarray (V, 3); triangles : ndarray (F, 3) int
+        A triangle mesh.
+    tree : scipy.spatial.cKDTree
+        Over the ``n`` points.
+    n : int
+    k : int, default 10
+
+    Returns
+    -------
+    ndarray, shape (n, 3), float64
+        Not normalised; zero rows for points no face chose.
+    """
+    acc = np.zeros((n, 3))
+    if len(triangles) == 0:
+        return acc
+    a, b, c = vertices[triangles[:, 0]], vertices[triangles[:, 1]], vertices[triangles[:, 2]]
+    cross = np.cross(b - a, c - a)  # |cross| = 2 area; direction: the face normal
+    _, nearest = tree.query((a + b + c) / 3.0, k=min(int(k), n))
+    nearest = np.asarray(nearest).reshape(len(triangles), -1)
+    for j in range(nearest.shape[1]):
+        np.add.at(acc, nearest[:, j], cross)
+    return acc
+
+
+def poisson_votes(points: np.ndarray, normals: np.ndarray, *, n_sample: int = N_SAMPLE, depth: int = DEPTH,
+                  max_iter: int = MAX_ITER, seed: int = 0, tree=None) -> np.ndarray:
+    """Each point's agreement with a Poisson surface fitted from the normals (see the module docstring).
+
+    Parameters
+    ----------
+    points : ndarray, shape (N, 3), float64
+        Finite, spanning a volume; best in a unit frame (the octree spans the bounding box).
+    normals : ndarray, shape (N, 3), float64
+        Unit normals, oriented.
+    n_sample : int, default 20000
+        Points (drawn without replacement, seeded) the Poisson iterations run on.
+    depth : int, default 8
+        Octree depth of the Poisson solves.
+    max_iter : int, default 4
+        iPSR iterations on the sample (it may stop earlier, at its own tolerance).
+    seed : int, default 0
+        Seeds the sample.
+    tree : scipy.spatial.cKDTree, optional
+        Over ``points``, if already built.
+
+    Returns
+    -------
+    ndarray, shape (N,), float64
+        Cosine between each normal and the surface's normal there, in [-1, 1]; 0 for points no face chose.
+    """
+    from scipy.spatial import cKDTree
+
+    from .eval.ipsr import ipsr_normals
+
+    n = len(points)
+    sub = np.sort(np.random.default_rng(seed).choice(n, size=min(int(n_sample), n), replace=False))
+    fitted = ipsr_normals(points[sub], init=normals[sub], max_iter=int(max_iter), depth=int(depth))
+    v, f = poisson_mesh(points[sub], fitted, depth=depth)
+    acc = face_normals_at_points(v, f, cKDTree(points) if tree is None else tree, n)
+    length = np.linalg.norm(acc, axis=1)
+    return np.where(length > 0, np.einsum("ij,ij->i", acc, normals) / np.maximum(length, np.finfo(float).tiny),
+                    0.0)
+
+
+def poisson_signs(points: np.ndarray, normals: np.ndarray, *, min_vote: float = MIN_VOTE, **kw) -> np.ndarray:
+    """Per-point signs (+1 / -1) from :func:`poisson_votes`: -1 where the vote is below ``-min_vote``.
+
+    Parameters
+    ----------
+    points, normals : ndarray, shape (N, 3), float64
+    min_vote : float, default :data:`MIN_VOTE`
+        In [0, 1); larger reverses fewer, surer points.
+    **kw
+        Passed to :func:`poisson_votes` (``n_sample``, ``depth``, ``max_iter``, ``seed``, ``tree``).
+
+    Returns
+    -------
+    ndarray, shape (N,), float64
+    """
+    return np.where(poisson_votes(points, normals, **kw) < -float(min_vote), -1.0, 1.0)

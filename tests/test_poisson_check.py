@@ -1,0 +1,108 @@
+"""The Poisson sign check (ocmg_o3d.poisson_check) and its gate in the initialiser."""
+import warnings
+
+import numpy as np
+import pytest
+
+from ocmg_o3d import OrientationWarning, poisson_check
+from ocmg_o3d.eval import protocol
+from ocmg_o3d.initializer import estimate_initial_normals, repair_signs
+
+from conftest import sphere_points
+
+# small sample and shallow octree: the shapes below are smooth and the gap is 0.2 of a 2-unit box
+FAST = dict(n_sample=6000, depth=7, max_iter=4)
+
+
+def _shell(rng, n=12_000, inner=0.8):
+    """A hollow ball: outer sphere r = 1 (normals out), inner sphere r = ``inner`` (normals toward the centre)."""
+    po, no = sphere_points(n, rng)
+    pi, ni = sphere_points(int(n * inner ** 2), rng, radius=inner)
+    return np.concatenate([po, pi]), np.concatenate([no, -ni]), np.r_[np.zeros(len(po), bool), np.ones(len(pi), bool)]
+
+
+def test_reversed_cap_is_fixed_from_its_rim_and_the_repair_finishes_it():
+    # a region reversed as the MST reverses them, inside correctly oriented surface: a few Poisson
+    # iterations turn its rim back (never a correct point), the sign repair that follows in the
+    # initialiser flips the rest of the region
+    p, truth = sphere_points(15_000, np.random.default_rng(0))
+    cap = p[:, 2] > 0.6
+    given = np.where(cap[:, None], -truth, truth)
+    signs = poisson_check.poisson_signs(p, given, **FAST)
+    rim, kept = (signs[cap] == -1).mean(), (signs[~cap] == 1).mean()
+    assert kept == 1.0, f"{100 * (1 - kept):.3f} % of the correct points reversed (need 0)"
+    assert rim > 0.2, f"only {100 * rim:.1f} % of the reversed cap turned back (need > 20 %)"
+    fixed = given * signs[:, None]
+    fixed *= repair_signs(p, fixed)[:, None]
+    wrong = (np.einsum("ij,ij->i", fixed, truth) < 0).mean()
+    assert wrong == 0.0, f"{100 * wrong:.3f} % still reversed after the repair"
+
+
+def test_a_thin_walled_train_shape_gets_better(shared_data):
+    # dragon, clean, 100K points, protocol seed 0: oriented RMSE 26.34 without the check, 19.15 with it
+    from ocmg_o3d.eval import metrics
+
+    (shape,) = protocol.list_shapes(str(shared_data / "meshes") + ":train", names=["dragon"])
+    (s,) = protocol.make_variants(shape, ["clean"], seed=0)
+    plain = estimate_initial_normals(s.points)
+    checked, info = estimate_initial_normals(s.points, poisson_signs=True, return_info=True)
+    before, after = metrics.score(plain, s).rmse_o, metrics.score(checked, s).rmse_o
+    assert info.poisson_points > 0 and after < before - 3.0, \
+        f"oriented RMSE {before:.2f} -> {after:.2f} (need at least 3 deg better), {info.poisson_points} changed"
+
+
+def test_consistent_normals_are_kept_and_votes_agree():
+    p, truth, _ = _shell(np.random.default_rng(1))
+    votes = poisson_check.poisson_votes(p, truth, **FAST)
+    assert votes.shape == (len(p),) and np.isfinite(votes).all()
+    assert (votes > 0.9).mean() > 0.99, f"only {100 * (votes > 0.9).mean():.2f} % of votes above 0.9 (need > 99 %)"
+    assert (poisson_check.poisson_signs(p, truth, **FAST) == 1).all()
+
+
+def test_same_seed_same_votes():
+    p, truth, _ = _shell(np.random.default_rng(2), n=6000)
+    given = np.where((p[:, 2] > 0.7)[:, None], -truth, truth)
+    a = poisson_check.poisson_votes(p, given, seed=3, **FAST)
+    b = poisson_check.poisson_votes(p, given, seed=3, **FAST)
+    assert np.array_equal(a, b), f"largest difference {np.abs(a - b).max()}"
+
+
+def _count_calls(monkeypatch):
+    calls = []
+    real = poisson_check.poisson_signs
+    monkeypatch.setattr(poisson_check, "poisson_signs", lambda *a, **kw: calls.append(1) or real(*a, **kw))
+    return calls
+
+
+@pytest.mark.parametrize("case,expect_call", [("sphere clean", True), ("sphere high noise", False),
+                                               ("hemisphere", False)])
+def test_initialiser_runs_the_check_on_closed_low_noise_clouds_only(monkeypatch, case, expect_call):
+    calls = _count_calls(monkeypatch)
+    if case == "hemisphere":  # open: Poisson would close it
+        p, _ = sphere_points(10_000, np.random.default_rng(0))
+        p = p[p[:, 2] > 0]
+    else:
+        variant = "clean" if "clean" in case else "high"
+        p = next(protocol.make_variants("sphere_analytic", (variant,), n_points=10_000, seed=0)).points
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", OrientationWarning)  # the hemisphere's guessed global sign
+        normals, info = estimate_initial_normals(p, poisson_signs=True, return_info=True)
+        plain = estimate_initial_normals(p)
+    assert bool(calls) == expect_call, f"{case}: noise statistic {info.noise_statistic:.3f}, orientation " \
+                                       f"{info.orientation}; check {'not ' * expect_call}run"
+    # run or not, a consistent sphere or hemisphere has nothing to change
+    assert info.poisson_points == 0 and np.array_equal(normals, plain), \
+        f"{case}: {info.poisson_points} signs changed, largest difference {np.abs(normals - plain).max()}"
+
+
+def test_refine_passes_the_option_to_its_initialiser(monkeypatch):
+    from ocmg_o3d import refine_normals_array
+
+    calls = _count_calls(monkeypatch)
+    p, truth = sphere_points(3000, np.random.default_rng(4))
+    n = refine_normals_array(p, poisson_signs=True, return_confidence=False)
+    assert calls, "refine_normals_array(poisson_signs=True) did not run the check"
+    assert (np.einsum("ij,ij->i", n, truth) > 0).mean() > 0.99
+    calls.clear()
+    refine_normals_array(p, init=truth, poisson_signs=True, return_confidence=False)
+    assert not calls, "with init given there is no initialiser to check"
