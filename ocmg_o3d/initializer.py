@@ -385,8 +385,8 @@ def estimate_initial_normals(points, *, viewpoint=None, k: int | None = None, k_
         (:mod:`ocmg_o3d.poisson_check`) and reverse the points that disagree
         firmly; mainly regions the MST reversed behind thin walls. Applied
         only when every component encloses a volume and the noise statistic
-        is at most 0.28; costs about 10-20 s per cloud (BENCHMARKS.md
-        section 4).
+        is at most 0.28; costs about 6.5 s per 100K points on 2 cores
+        (BENCHMARKS.md section 4f).
     seed : int, default 0
         Seeds the query sample of the noise statistic, the jitter of the
         MST copy and the Poisson check's sample.
