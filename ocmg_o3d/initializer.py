@@ -383,10 +383,12 @@ def estimate_initial_normals(points, *, viewpoint=None, k: int | None = None, k_
     poisson_signs : bool, default False
         Check the signs against a Poisson surface fitted from them
         (:mod:`ocmg_o3d.poisson_check`) and reverse the points that disagree
-        firmly; mainly regions the MST reversed behind thin walls. Applied
-        only when every component encloses a volume and the noise statistic
-        is at most 0.28; costs about 6.5 s per 100K points on 2 cores
-        (BENCHMARKS.md section 4f).
+        firmly, then run the sign repair again (also with
+        ``sign_repair=False``: it finishes the regions the check turns back
+        from their rim); mainly regions the MST reversed behind thin walls.
+        Applied only when every component encloses a volume and the noise
+        statistic is at most 0.28; costs about 6.5 s per 100K points on 2
+        cores (BENCHMARKS.md section 4f).
     seed : int, default 0
         Seeds the query sample of the noise statistic, the jitter of the
         MST copy and the Poisson check's sample.
