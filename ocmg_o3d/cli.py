@@ -381,7 +381,7 @@ def _parser() -> argparse.ArgumentParser:
     def poisson_option(sp):
         sp.add_argument("--poisson-signs", action="store_true",
                         help="check the initialiser's signs against a Poisson surface (closed, low-noise clouds; "
-                             "about 6.5 s more per 100K points on 2 cores)")
+                             "about 6.5-11 s more per 100K points on 2 cores)")
 
     def scan_options(sp):
         sp.add_argument("--viewpoint", default=None,

@@ -73,9 +73,9 @@ _REPAIR_CHUNK = 1 << 20
 #: low-noise and density variants (PCA k 12-40 there) and hurt the med / high ones (k 171-273), where
 #: neighbour pairs no longer tell along-surface from across; 0.28 maps to k = 86 (choose_k)
 _REPAIR_MAX_NOISE = 0.28
-#: the Poisson sign check's gate: the noise statistic at most this (calibrated on the train split), at least this
-#: many distinct points
-_POISSON_MAX_NOISE = 0.28
+#: the Poisson sign check's gate: the sign repair's noise gate, reused (the 112 train clouds its rule was chosen on
+#: all had 0.26 or less; not calibrated on its own), and a floor on the distinct points (a guard, not measured)
+_POISSON_MAX_NOISE = _REPAIR_MAX_NOISE
 _POISSON_MIN_POINTS = 2000
 #: isolated points: a k-NN edge (k = _GRAPH_K) is kept while no longer than this times the smaller of its two
 #: points' k-th neighbour distances; groups of fewer than _GRAPH_K points it leaves apart are isolated
@@ -294,6 +294,17 @@ def _outward(points: np.ndarray, normals: np.ndarray, area: np.ndarray) -> bool:
     return float(np.sum(np.einsum("ij,ij->i", points - points.mean(axis=0), normals) * area)) >= 0
 
 
+def _turn_outward(points: np.ndarray, normals: np.ndarray, area: np.ndarray, members) -> int:
+    """Negate, in place, each component (``members``: index arrays) of ``normals`` that points inward;
+    returns how many were negated."""
+    turned = 0
+    for sel in members:
+        if not _outward(points[sel], normals[sel], area[sel]):
+            normals[sel] = -normals[sel]
+            turned += 1
+    return turned
+
+
 def _orient_small(points: np.ndarray, normals: np.ndarray) -> np.ndarray:
     """Hoppe-style MST propagation with scipy, for components too small for Open3D."""
     n = len(points)
@@ -387,8 +398,8 @@ def estimate_initial_normals(points, *, viewpoint=None, k: int | None = None, k_
         ``sign_repair=False``: it finishes the regions the check turns back
         from their rim); mainly regions the MST reversed behind thin walls.
         Applied only when every component encloses a volume and the noise
-        statistic is at most 0.28; costs about 6.5 s per 100K points on 2
-        cores (BENCHMARKS.md section 4f).
+        statistic is at most 0.28; costs about 6.5-11 s per 100K points on 2
+        cores (two runs, BENCHMARKS.md section 4f).
     seed : int, default 0
         Seeds the query sample of the noise statistic, the jitter of the
         MST copy and the Poisson check's sample.
@@ -523,7 +534,8 @@ def _initial_normals(pts: np.ndarray, *, k: int | None = None, k_mst: int | None
     n = len(uq)
     if n < 3:
         raise ValueError(f"points have only {n} distinct positions; need at least 3")
-    dist, nbrs = cKDTree(uq).query(uq, k=min(max(_GRAPH_K, _REPAIR_K) + 1, n))
+    tree = cKDTree(uq)
+    dist, nbrs = tree.query(uq, k=min(max(_GRAPH_K, _REPAIR_K) + 1, n))
     if drop_isolated:
         iso = _isolated(uq, dist, nbrs)[inverse]
         if iso.any():
@@ -594,25 +606,19 @@ def _initial_normals(pts: np.ndarray, *, k: int | None = None, k_mst: int | None
     if sign_repair and stat <= _REPAIR_MAX_NOISE:
         before = normals.copy()
         normals *= repair_signs(uq, normals, neighbors=nbrs)[:, None]
-        for sel in members:  # a repaired component may have turned inward as a whole
-            if not _outward(uq[sel], normals[sel], area[sel]):
-                normals[sel] = -normals[sel]
-                flipped += 1
+        flipped += _turn_outward(uq, normals, area, members)  # a repaired component may have turned inward
         repaired = int(np.count_nonzero(np.einsum("ij,ij->i", normals, before) < 0))
     checked = 0
     if poisson_signs and stat <= _POISSON_MAX_NOISE and closed.all() and n >= _POISSON_MIN_POINTS:
         from .poisson_check import poisson_signs as check_signs
 
         before = normals.copy()
-        normals *= check_signs(uq, normals, seed=seed)[:, None]
+        normals *= check_signs(uq, normals, seed=seed, tree=tree)[:, None]
         # the surface fixes a reversed region from its rim inward; the repair then flips the rest of it (on
         # the train split: mean oriented RMSE 12.61 -> 11.87 alone, 11.02 with the repair, none worse by
         # more than 0.3 deg with it, two by more than 1 deg without)
         normals *= repair_signs(uq, normals, neighbors=nbrs)[:, None]
-        for sel in members:
-            if not _outward(uq[sel], normals[sel], area[sel]):
-                normals[sel] = -normals[sel]
-                flipped += 1
+        flipped += _turn_outward(uq, normals, area, members)
         checked = int(np.count_nonzero(np.einsum("ij,ij->i", normals, before) < 0))
     open_pts = ~closed[label]
     orientation = "outward"

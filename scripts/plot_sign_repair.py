@@ -11,8 +11,8 @@ own analytic shapes (no shared data needed). ``--poisson`` adds a fourth
 panel: the repair and the Poisson sign check (``poisson_signs=True``,
 BENCHMARKS.md section 4f).
 
-    python scripts/plot_sign_repair.py --shapes train --name bolt_socket --variant clean --poisson \
-        --out gallery/poisson_check_bolt_socket_clean.png
+    python scripts/plot_sign_repair.py --shapes test --name cheburashka --variant low --poisson \
+        --out gallery/poisson_check_cheburashka_low.png
 """
 from __future__ import annotations
 
