@@ -612,14 +612,16 @@ def _initial_normals(pts: np.ndarray, *, k: int | None = None, k_mst: int | None
     if poisson_signs and stat <= _POISSON_MAX_NOISE and closed.all() and n >= _POISSON_MIN_POINTS:
         from .poisson_check import poisson_signs as check_signs
 
-        before = normals.copy()
-        normals *= check_signs(uq, normals, seed=seed, tree=tree)[:, None]
-        # the surface fixes a reversed region from its rim inward; the repair then flips the rest of it (on
-        # the train split: mean oriented RMSE 12.61 -> 11.87 alone, 11.02 with the repair, none worse by
-        # more than 0.3 deg with it, two by more than 1 deg without)
-        normals *= repair_signs(uq, normals, neighbors=nbrs)[:, None]
-        flipped += _turn_outward(uq, normals, area, members)
-        checked = int(np.count_nonzero(np.einsum("ij,ij->i", normals, before) < 0))
+        signs = check_signs(uq, normals, seed=seed, tree=tree)
+        if (signs < 0).any():  # nothing reversed: nothing for the repair to finish
+            before = normals.copy()
+            normals *= signs[:, None]
+            # the surface fixes a reversed region from its rim inward; the repair then flips the rest of it
+            # (on the train split: mean oriented RMSE 12.61 -> 11.87 alone, 11.02 with the repair, none worse
+            # by more than 0.3 deg with it, two by more than 1 deg without)
+            normals *= repair_signs(uq, normals, neighbors=nbrs)[:, None]
+            flipped += _turn_outward(uq, normals, area, members)
+            checked = int(np.count_nonzero(np.einsum("ij,ij->i", normals, before) < 0))
     open_pts = ~closed[label]
     orientation = "outward"
     guess = np.zeros(n, dtype=bool)

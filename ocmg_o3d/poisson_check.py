@@ -76,8 +76,13 @@ def face_normals_at_points(vertices: np.ndarray, triangles: np.ndarray, tree, n:
 
 
 def poisson_votes(points: np.ndarray, normals: np.ndarray, *, n_sample: int = N_SAMPLE, depth: int = DEPTH,
-                  max_iter: int = MAX_ITER, seed: int = 0, tree=None) -> np.ndarray:
+                  max_iter: int = MAX_ITER, min_vote: float = MIN_VOTE, seed: int = 0, tree=None) -> np.ndarray:
     """Each point's agreement with a Poisson surface fitted from the normals (see the module docstring).
+
+    The first surface is the one the given normals make. When no sample point's vote against it is below
+    ``-min_vote`` the normals agree with their own surface: no further iteration runs, and the votes are
+    taken against that surface (on the train split, all 80 of 112 clouds that stopped there were clouds the
+    full iterations changed nothing on: BENCHMARKS.md section 4f).
 
     Parameters
     ----------
@@ -91,6 +96,8 @@ def poisson_votes(points: np.ndarray, normals: np.ndarray, *, n_sample: int = N_
         Octree depth of the Poisson solves.
     max_iter : int, default 4
         iPSR iterations on the sample (it may stop earlier, at its own tolerance).
+    min_vote : float, default :data:`MIN_VOTE`
+        The early stop above: iterate only if a sample point's vote is below ``-min_vote``.
     seed : int, default 0
         Seeds the sample.
     tree : scipy.spatial.cKDTree, optional
@@ -103,12 +110,20 @@ def poisson_votes(points: np.ndarray, normals: np.ndarray, *, n_sample: int = N_
     """
     from scipy.spatial import cKDTree
 
-    from .eval.ipsr import ipsr_normals
+    from .eval.ipsr import TOL_DEG, converged_step, ipsr_normals, surface_step, unit_frame
 
     n = len(points)
     sub = np.sort(np.random.default_rng(seed).choice(n, size=min(int(n_sample), n), replace=False))
-    fitted = ipsr_normals(points[sub], init=normals[sub], max_iter=int(max_iter), depth=int(depth))
-    v, f = poisson_mesh(points[sub], fitted, depth=depth)
+    p, given = points[sub], normals[sub]
+    q, centre, scale = unit_frame(p)  # the frame ipsr_normals works in: the same arithmetic as its first step
+    v, f, first = surface_step(q, given, cKDTree(q), depth=int(depth))
+    v = v * scale + centre
+    if first is not None and int(max_iter) > 0 and np.einsum("ij,ij->i", first, given).min() < -float(min_vote):
+        # what ipsr_normals(max_iter=max_iter) from the given normals does, its first iteration reused
+        fitted = first
+        if int(max_iter) > 1 and not converged_step(given, first, TOL_DEG):
+            fitted = ipsr_normals(p, init=first, max_iter=int(max_iter) - 1, depth=int(depth))
+        v, f = poisson_mesh(p, fitted, depth=depth)
     acc = face_normals_at_points(v, f, cKDTree(points) if tree is None else tree, n)
     length = np.linalg.norm(acc, axis=1)
     return np.where(length > 0, np.einsum("ij,ij->i", acc, normals) / np.maximum(length, np.finfo(float).tiny),
@@ -130,4 +145,4 @@ def poisson_signs(points: np.ndarray, normals: np.ndarray, *, min_vote: float = 
     -------
     ndarray, shape (N,), float64
     """
-    return np.where(poisson_votes(points, normals, **kw) < -float(min_vote), -1.0, 1.0)
+    return np.where(poisson_votes(points, normals, min_vote=min_vote, **kw) < -float(min_vote), -1.0, 1.0)

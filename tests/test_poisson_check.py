@@ -59,6 +59,20 @@ def test_consistent_normals_are_kept_and_votes_agree():
     assert (poisson_check.poisson_signs(p, truth, **FAST) == 1).all()
 
 
+@pytest.mark.parametrize("reversed_cap", [False, True])
+def test_iterations_run_only_when_the_first_surface_disagrees(monkeypatch, reversed_cap):
+    # normals that agree with the surface they make stop after that one solve; a reversed cap iterates
+    solves = []
+    real = poisson_check.poisson_mesh
+    monkeypatch.setattr(poisson_check, "poisson_mesh", lambda *a, **kw: solves.append(1) or real(*a, **kw))
+    p, truth = sphere_points(8000, np.random.default_rng(5))
+    given = np.where(((p[:, 2] > 0.6) & reversed_cap)[:, None], -truth, truth)
+    poisson_check.poisson_votes(p, given, **FAST)
+    expect = "more than 1" if reversed_cap else "1"
+    assert (len(solves) > 1) if reversed_cap else (len(solves) == 1), \
+        f"{len(solves)} Poisson solves (need {expect}) with {'a reversed cap' if reversed_cap else 'true normals'}"
+
+
 def test_same_seed_same_votes():
     p, truth, _ = _shell(np.random.default_rng(2), n=6000)
     given = np.where((p[:, 2] > 0.7)[:, None], -truth, truth)

@@ -24,14 +24,68 @@ from __future__ import annotations
 
 import numpy as np
 
-__all__ = ["ipsr_normals"]
+__all__ = ["ipsr_normals", "surface_step", "converged_step", "unit_frame"]
+
+#: iPSR's stopping tolerance (degrees), see :func:`converged_step`
+TOL_DEG = 10.0
+
+
+def unit_frame(points: np.ndarray) -> tuple[np.ndarray, np.ndarray, float]:
+    """``(q, centre, scale)``: ``q = (points - centre) / scale`` centred on the bounding box, unit diagonal.
+
+    Poisson runs in this frame, so that survey offsets keep their digits.
+    """
+    centre = (points.min(axis=0) + points.max(axis=0)) / 2
+    scale = float(np.linalg.norm(np.ptp(points, axis=0)))
+    return (points - centre) / scale, centre, scale
+
+
+def surface_step(points: np.ndarray, normals: np.ndarray, tree, *, depth: int, k: int = 10,
+                 point_weight: float = 2.0, n_threads: int = 1):
+    """One iPSR iteration: the Poisson surface of the oriented points, and the normals it gives them.
+
+    Parameters
+    ----------
+    points, normals : ndarray, shape (N, 3), float64
+        Points (best in a unit frame, :func:`unit_frame`) and their current unit normals.
+    tree : scipy.spatial.cKDTree
+        Over ``points``.
+    depth, k, point_weight, n_threads
+        As in :func:`ipsr_normals`.
+
+    Returns
+    -------
+    vertices : ndarray (V, 3); triangles : ndarray (F, 3)
+        The surface.
+    new : ndarray (N, 3) float64 or None
+        Each point's area-weighted mean normal of the faces that have it among their ``k`` nearest, its
+        current normal where no face chose it; None when the surface is empty.
+    """
+    from ..poisson_check import face_normals_at_points, poisson_mesh
+
+    v, f = poisson_mesh(points, normals, depth=depth, point_weight=point_weight, n_threads=n_threads)
+    if len(f) == 0:
+        return v, f, None
+    acc = face_normals_at_points(v, f, tree, len(points), k=k)
+    norm = np.linalg.norm(acc, axis=1)
+    new = normals.copy()
+    got = norm > 0
+    new[got] = acc[got] / norm[got, None]
+    return v, f, new
+
+
+def converged_step(old: np.ndarray, new: np.ndarray, tol_deg: float) -> bool:
+    """iPSR's stop: the mean angle change of the 0.1 % most-changed normals is below ``tol_deg``."""
+    change = np.degrees(np.arccos(np.clip(np.einsum("ij,ij->i", new, old), -1.0, 1.0)))
+    top = max(1, int(round(0.001 * len(old))))
+    return bool(np.sort(change)[-top:].mean() < tol_deg)
 
 
 def _depth(n: int) -> int:
     return 8 if n < 50_000 else 9 if n < 400_000 else 10
 
 
-def ipsr_normals(points, *, init=None, k: int = 10, max_iter: int = 30, tol_deg: float = 10.0,
+def ipsr_normals(points, *, init=None, k: int = 10, max_iter: int = 30, tol_deg: float = TOL_DEG,
                  depth: int | None = None, point_weight: float = 2.0, n_threads: int = 1, seed: int = 0,
                  return_iterations: bool = False):
     """Oriented normals of an unoriented cloud by iterated Poisson reconstruction.
@@ -70,7 +124,6 @@ def ipsr_normals(points, *, init=None, k: int = 10, max_iter: int = 30, tol_deg:
     from scipy.spatial import cKDTree
 
     from .._validation import as_normals, as_points, check_spans_plane
-    from ..poisson_check import face_normals_at_points, poisson_mesh
 
     pts = as_points(points, min_points=10)
     check_spans_plane(pts)
@@ -80,25 +133,17 @@ def ipsr_normals(points, *, init=None, k: int = 10, max_iter: int = 30, tol_deg:
         normals /= np.linalg.norm(normals, axis=1, keepdims=True)
     else:
         normals = as_normals(init, n, name="init").copy()
-    centre = (pts.min(axis=0) + pts.max(axis=0)) / 2
-    scale = float(np.linalg.norm(np.ptp(pts, axis=0)))
-    q = (pts - centre) / scale  # Poisson in a unit frame: survey offsets keep their digits
+    q = unit_frame(pts)[0]
     tree = cKDTree(q)
     depth = _depth(n) if depth is None else int(depth)
-    top = max(1, int(round(0.001 * n)))
     it = 0
     for it in range(1, int(max_iter) + 1):
-        v, f = poisson_mesh(q, normals, depth=depth, point_weight=point_weight, n_threads=n_threads)
-        if len(f) == 0:
+        new = surface_step(q, normals, tree, depth=depth, k=k, point_weight=point_weight, n_threads=n_threads)[2]
+        if new is None:
             break
-        acc = face_normals_at_points(v, f, tree, n, k=k)
-        norm = np.linalg.norm(acc, axis=1)
-        new = normals.copy()
-        got = norm > 0
-        new[got] = acc[got] / norm[got, None]
-        change = np.degrees(np.arccos(np.clip(np.einsum("ij,ij->i", new, normals), -1.0, 1.0)))
+        converged = converged_step(normals, new, tol_deg)
         normals = new
-        if np.sort(change)[-top:].mean() < tol_deg:
+        if converged:
             break
     if init is None and np.einsum("ij,ij->", q - q.mean(axis=0), normals) < 0:
         normals = -normals  # a random start leaves the global sign arbitrary: outward (signed volume > 0)
