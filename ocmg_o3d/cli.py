@@ -379,9 +379,9 @@ def _parser() -> argparse.ArgumentParser:
 
 
     def poisson_option(sp):
-        sp.add_argument("--poisson-signs", action="store_true",
+        sp.add_argument("--poisson-signs", action=argparse.BooleanOptionalAction, default=True,
                         help="check the initialiser's signs against a Poisson surface (closed, low-noise clouds; "
-                             "about 6.5-11 s more per 100K points on 2 cores)")
+                             "on 2 cores per 100K points about 1.5 s, 6.5-11 s where it iterates; default: on)")
 
     def scan_options(sp):
         sp.add_argument("--viewpoint", default=None,

@@ -29,7 +29,7 @@ Pipeline, all in float64 on a recentred, unit-diagonal copy of the points:
    confident, agreeing, along-surface neighbour pairs; whole regions are
    flipped while that raises the agreement with their neighbours, and each
    component is made to point outward again (step 5);
-8. Poisson sign check (``poisson_signs=True``, off by default;
+8. Poisson sign check (``poisson_signs=True``, the default;
    :mod:`ocmg_o3d.poisson_check`), on clouds whose noise statistic is at most
    0.28 and whose components all enclose a volume: a few iPSR iterations on a
    20,000-point sample, started from these normals, give a closed surface
@@ -358,7 +358,7 @@ def _pca_o3d(points: np.ndarray, k: int) -> np.ndarray:
 
 
 def estimate_initial_normals(points, *, viewpoint=None, k: int | None = None, k_mst: int | None = None,
-                             k_orient: int | None = None, sign_repair: bool = True, poisson_signs: bool = False,
+                             k_orient: int | None = None, sign_repair: bool = True, poisson_signs: bool = True,
                              seed: int = 0, return_info: bool = False):
     """Oriented PCA + MST normals for an ``(N, 3)`` array.
 
@@ -391,15 +391,17 @@ def estimate_initial_normals(points, *, viewpoint=None, k: int | None = None, k_
         most 0.28 (PCA ``k`` of about 86 or less), below which it helped on
         the train split and above which it hurt. ``False`` gives the
         initialiser the shipped model was trained with.
-    poisson_signs : bool, default False
+    poisson_signs : bool, default True
         Check the signs against a Poisson surface fitted from them
         (:mod:`ocmg_o3d.poisson_check`) and reverse the points that disagree
         firmly, then run the sign repair again (also with
         ``sign_repair=False``: it finishes the regions the check turns back
         from their rim); mainly regions the MST reversed behind thin walls.
         Applied only when every component encloses a volume and the noise
-        statistic is at most 0.28; costs about 6.5-11 s per 100K points on 2
-        cores (two runs, BENCHMARKS.md section 4f).
+        statistic is at most 0.28. Cost per 100K points on 2 cores: about
+        1.5 s where the first surface agrees with the normals (most
+        clouds), 6.5-11 s where it iterates (BENCHMARKS.md section 4g).
+        ``False`` gives the initialiser before the check.
     seed : int, default 0
         Seeds the query sample of the noise statistic, the jitter of the
         MST copy and the Poisson check's sample.
@@ -671,7 +673,7 @@ def _encloses(normals: np.ndarray, area: np.ndarray) -> bool:
 
 
 def initial_normals(pcd, *, viewpoint=None, k: int | None = None, k_mst: int | None = None,
-                    k_orient: int | None = None, sign_repair: bool = True, poisson_signs: bool = False,
+                    k_orient: int | None = None, sign_repair: bool = True, poisson_signs: bool = True,
                     seed: int = 0):
     """Oriented initial normals of a point cloud: data-driven PCA + MST.
 
@@ -691,7 +693,7 @@ def initial_normals(pcd, *, viewpoint=None, k: int | None = None, k_mst: int | N
         Repair the signs of regions that disagree with their surroundings
         (thin walls) on clouds of low noise, see
         :func:`estimate_initial_normals`.
-    poisson_signs : bool, default False
+    poisson_signs : bool, default True
         Check the signs against a Poisson surface (closed, low-noise clouds),
         see :func:`estimate_initial_normals`.
     seed : int, default 0

@@ -1,4 +1,4 @@
-"""Poisson check of oriented normals' signs (array core; an option of the initialiser).
+"""Poisson check of oriented normals' signs (array core; a step of the initialiser, on by default).
 
 Hoppe's MST propagates a sign from neighbour to neighbour, so one wrong step
 (a wall thinner than the neighbourhood, two sheets close together) reverses
@@ -18,6 +18,10 @@ the rest of such a region. It assumes a closed surface (Poisson closes
 every surface it fits), so the initialiser applies it only to clouds whose
 components all enclose a volume, and only at low noise (where the subsample
 still resolves thin walls).
+
+Most clouds have nothing to fix: when the first surface, the one the given
+normals make, agrees with every sample point, the iterations are skipped and
+the check costs one Poisson solve (BENCHMARKS.md section 4g).
 """
 
 from __future__ import annotations
@@ -82,7 +86,7 @@ def poisson_votes(points: np.ndarray, normals: np.ndarray, *, n_sample: int = N_
     The first surface is the one the given normals make. When no sample point's vote against it is below
     ``-min_vote`` the normals agree with their own surface: no further iteration runs, and the votes are
     taken against that surface (on the train split, all 80 of 112 clouds that stopped there were clouds the
-    full iterations changed nothing on: BENCHMARKS.md section 4f).
+    full iterations changed nothing on: BENCHMARKS.md section 4g).
 
     Parameters
     ----------

@@ -149,7 +149,7 @@ def refine_normals_array(points, *, viewpoint=None, init=None, model=None, mode:
                          batch_size: int = DEFAULT_BATCH,
                          seed: int = 0, flip_margin: float = FLIP_MARGIN, max_tile_points: int | None = 500_000,
                          precision: str = "float32", device: str = "cpu", return_confidence: bool = True,
-                         poisson_signs: bool = False, progress: bool = False):
+                         poisson_signs: bool = True, progress: bool = False):
     """Refine oriented normals of an ``(N, 3)`` array.
 
     Parameters
@@ -218,7 +218,7 @@ def refine_normals_array(points, *, viewpoint=None, init=None, model=None, mode:
         global subsample, whose only output the confidence is: the same
         normals, the refinement 17-27 % faster on two 100K clouds
         (BENCHMARKS.md section 5).
-    poisson_signs : bool, default False
+    poisson_signs : bool, default True
         With the built-in initialiser (``init=None``), check its signs
         against a Poisson surface first (closed, low-noise clouds only; see
         :func:`ocmg_o3d.estimate_initial_normals`). Ignored with ``init``.
@@ -513,7 +513,7 @@ def _apply_sensor(normals: np.ndarray, conf: np.ndarray | None, rays: np.ndarray
 def refine_normals(pcd, *, viewpoint=None, init=None, model=None, mode: str = "fast", batch_size: int = DEFAULT_BATCH,
                    seed: int = 0,
                    max_tile_points: int | None = 500_000, precision: str = "float32", device: str = "cpu",
-                   return_confidence: bool = False, poisson_signs: bool = False, progress: bool = False):
+                   return_confidence: bool = False, poisson_signs: bool = True, progress: bool = False):
     """Refined oriented normals for an Open3D cloud (OCMG-Net).
 
     Parameters

@@ -28,10 +28,10 @@ def main(argv=None):
     print("shape\tvariant\tk\t" + "\t".join(f"g{g}-m{m}" for g, m in OPTIONS))
     for shp in protocol.list_shapes(a.shapes, names=a.names.split(",") if a.names else None):
         for s in protocol.make_variants(shp, seed=a.seed):
-            _, info = estimate_initial_normals(s.points, return_info=True, seed=a.seed)
+            _, info = estimate_initial_normals(s.points, poisson_signs=False, return_info=True, seed=a.seed)
             errs = []
             for g, m in OPTIONS:
-                n = estimate_initial_normals(s.points, k_mst=m, k_orient=g or info.k, seed=a.seed)
+                n = estimate_initial_normals(s.points, k_mst=m, k_orient=g or info.k, poisson_signs=False, seed=a.seed)
                 errs.append(metrics.score(n, s).rmse_o)
             total += errs
             count += 1

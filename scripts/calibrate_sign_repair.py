@@ -51,7 +51,7 @@ def main(argv=None) -> int:
                 res = {}
                 for repair in (False, True):
                     t0 = time.perf_counter()
-                    n, info = initializer.estimate_initial_normals(s.points, sign_repair=repair, seed=a.seed,
+                    n, info = initializer.estimate_initial_normals(s.points, sign_repair=repair, poisson_signs=False, seed=a.seed,
                                                                    return_info=True)
                     res[repair] = (metrics.score(n, s), info, time.perf_counter() - t0)
                 (off, _, t_off), (on, info, t_on) = res[False], res[True]

@@ -43,7 +43,7 @@ def main(argv=None) -> int:
         (s,) = protocol.make_variants(shapes[name], [variant], seed=a.seed)
         with warnings.catch_warnings():
             warnings.simplefilter("ignore")  # open surfaces: the orientation warning
-            init = estimate_initial_normals(s.points, seed=a.seed)
+            init = estimate_initial_normals(s.points, poisson_signs=False, seed=a.seed)
         t0 = time.perf_counter()
         ip, iters = ipsr_normals(s.points, init=init, max_iter=a.max_iter, return_iterations=True)
         seconds = time.perf_counter() - t0

@@ -70,9 +70,9 @@ def test_init_command_and_errors(tmp_path):
     out = o3d.io.read_point_cloud(str(tmp_path / "out.ply"))
     assert np.array_equal(np.asarray(out.points), p)
     assert (np.einsum("ij,ij->i", np.asarray(out.normals), p) > 0.99).mean() > 0.99
-    r = run("init", str(src), str(tmp_path / "checked.ply"), "--poisson-signs")  # closed, clean: the check runs
+    r = run("init", str(src), str(tmp_path / "unchecked.ply"), "--no-poisson-signs")  # the check is on by default
     assert r.returncode == 0, r.stderr
-    out = o3d.io.read_point_cloud(str(tmp_path / "checked.ply"))
+    out = o3d.io.read_point_cloud(str(tmp_path / "unchecked.ply"))
     assert np.array_equal(np.asarray(out.points), p)
     assert (np.einsum("ij,ij->i", np.asarray(out.normals), p) > 0.99).mean() > 0.99
     r = run("init", str(tmp_path / "missing.ply"), str(tmp_path / "x.ply"))

@@ -44,7 +44,7 @@ def test_a_thin_walled_train_shape_gets_better(shared_data):
 
     (shape,) = protocol.list_shapes(str(shared_data / "meshes") + ":train", names=["dragon"])
     (s,) = protocol.make_variants(shape, ["clean"], seed=0)
-    plain = estimate_initial_normals(s.points)
+    plain = estimate_initial_normals(s.points, poisson_signs=False)
     checked, info = estimate_initial_normals(s.points, poisson_signs=True, return_info=True)
     before, after = metrics.score(plain, s).rmse_o, metrics.score(checked, s).rmse_o
     assert info.poisson_points > 0 and after < before - 3.0, \
@@ -101,7 +101,7 @@ def test_initialiser_runs_the_check_on_closed_low_noise_clouds_only(monkeypatch,
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", OrientationWarning)  # the hemisphere's guessed global sign
         normals, info = estimate_initial_normals(p, poisson_signs=True, return_info=True)
-        plain = estimate_initial_normals(p)
+        plain = estimate_initial_normals(p, poisson_signs=False)
     assert bool(calls) == expect_call, f"{case}: noise statistic {info.noise_statistic:.3f}, orientation " \
                                        f"{info.orientation}; check {'not ' * expect_call}run"
     # run or not, a consistent sphere or hemisphere has nothing to change
@@ -109,14 +109,16 @@ def test_initialiser_runs_the_check_on_closed_low_noise_clouds_only(monkeypatch,
         f"{case}: {info.poisson_points} signs changed, largest difference {np.abs(normals - plain).max()}"
 
 
-def test_refine_passes_the_option_to_its_initialiser(monkeypatch):
+def test_refine_runs_the_check_by_default_and_passes_the_option(monkeypatch):
     from ocmg_o3d import refine_normals_array
 
     calls = _count_calls(monkeypatch)
     p, truth = sphere_points(3000, np.random.default_rng(4))
-    n = refine_normals_array(p, poisson_signs=True, return_confidence=False)
-    assert calls, "refine_normals_array(poisson_signs=True) did not run the check"
+    n = refine_normals_array(p, return_confidence=False)
+    assert calls, "refine_normals_array() did not run the check (on by default)"
     assert (np.einsum("ij,ij->i", n, truth) > 0).mean() > 0.99
     calls.clear()
+    refine_normals_array(p, poisson_signs=False, return_confidence=False)
+    assert not calls, "refine_normals_array(poisson_signs=False) ran the check"
     refine_normals_array(p, init=truth, poisson_signs=True, return_confidence=False)
     assert not calls, "with init given there is no initialiser to check"

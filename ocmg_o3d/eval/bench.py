@@ -11,9 +11,11 @@ Estimators are named:
   description;
 - ``ipsr``: iPSR (Hou et al. 2022), iterated Poisson reconstruction from random normals
   (:mod:`ocmg_o3d.eval.ipsr`), the strongest viewpoint-free orientation method that runs on a CPU;
-- ``init``: ocmg_o3d's data-driven initialiser (:func:`ocmg_o3d.estimate_initial_normals`);
-  ``init-norepair``: the same without its sign repair (``sign_repair=False``, the initialiser before it);
-  ``init-poisson``: with the Poisson sign check (``poisson_signs=True``, :mod:`ocmg_o3d.poisson_check`);
+- ``init``: ocmg_o3d's data-driven initialiser (:func:`ocmg_o3d.estimate_initial_normals`, its defaults:
+  with the sign repair and the Poisson sign check of :mod:`ocmg_o3d.poisson_check`);
+  ``init-nocheck``: without the Poisson check (``poisson_signs=False``, the default before 2026-12-18);
+  ``init-norepair``: without either (``sign_repair=False, poisson_signs=False``, the initialiser before both);
+  ``init-poisson``: with the check named explicitly (``poisson_signs=True``, today the same as ``init``);
 - ``ocmg``, ``ocmg-balanced``, ``ocmg-accurate``: :func:`ocmg_o3d.refine_normals_array` in that mode
   (default: ``fast``), initialised by ``init``, with the shipped model or ``model``;
 - ``ocmg@<estimator>``: the same network (fast mode) refining another estimator's normals,
@@ -140,16 +142,16 @@ def get_estimator(name: str, *, model=None) -> Estimator:
         from .ipsr import ipsr_normals
 
         return Estimator(name, lambda p, s: ipsr_normals(p, seed=s), "iPSR (iterated screened Poisson, random start)")
-    if name in ("init", "init-norepair", "init-poisson"):
+    if name in ("init", "init-nocheck", "init-norepair", "init-poisson"):
         from ..initializer import estimate_initial_normals
 
-        repair, check = name != "init-norepair", name == "init-poisson"
+        repair, check = name != "init-norepair", name in ("init", "init-poisson")
         return Estimator(name, lambda p, s: estimate_initial_normals(p, sign_repair=repair, poisson_signs=check,
                                                                      seed=s),
                          "ocmg_o3d data-driven PCA + MST initialiser" + ("" if repair else ", without sign repair")
-                         + (", with the Poisson sign check" if check else ""))
+                         + (", with the Poisson sign check" if check else ", without the Poisson sign check"))
     raise ValueError(f"unknown estimator {name!r}; use o3d-k<K>, o3d-pca<K>-mst<M>, meshlab-k<K>, jet-k<K>, "
-                     "ipsr, init, init-norepair, init-poisson, "
+                     "ipsr, init, init-nocheck, init-norepair, init-poisson, "
                      "ocmg[-fast|-balanced|-accurate] or ocmg@<estimator>")
 
 

@@ -195,7 +195,7 @@ def cached_initial_normals(sample, *, seed: int, cache_dir=None, sign_repair: bo
         path = Path(cache_dir) / f"{sample.shape}_{sample.variant}_{_cache_key(*parts)}.npy"
         if path.is_file():
             return np.load(path)
-    init = estimate_initial_normals(sample.points, sign_repair=sign_repair, seed=seed)
+    init = estimate_initial_normals(sample.points, sign_repair=sign_repair, poisson_signs=False, seed=seed)
     if path is not None:
         path.parent.mkdir(parents=True, exist_ok=True)
         np.save(path, init)
