@@ -398,9 +398,9 @@ def estimate_initial_normals(points, *, viewpoint=None, k: int | None = None, k_
         ``sign_repair=False``: it finishes the regions the check turns back
         from their rim); mainly regions the MST reversed behind thin walls.
         Applied only when every component encloses a volume and the noise
-        statistic is at most 0.28. Cost per 100K points on 2 cores: about
-        1.5 s where the first surface agrees with the normals (most
-        clouds), 6.5-11 s where it iterates (BENCHMARKS.md section 4g).
+        statistic is at most 0.28. Cost per 100K points on 2 cores: 1.3-3 s
+        where the first surface agrees with the normals (most clouds),
+        6.5-11 s where it iterates (BENCHMARKS.md sections 4f, 4g).
         ``False`` gives the initialiser before the check.
     seed : int, default 0
         Seeds the query sample of the noise statistic, the jitter of the
