@@ -31,8 +31,9 @@ Pipeline, all in float64 on a recentred, unit-diagonal copy of the points:
    component is made to point outward again (step 5);
 8. Poisson sign check (``poisson_signs=True``, the default;
    :mod:`ocmg_o3d.poisson_check`), on clouds whose noise statistic is at most
-   0.28 and whose components all enclose a volume: a few iPSR iterations on a
-   20,000-point sample, started from these normals, give a closed surface
+   0.28 and whose components all enclose a volume: the Poisson surface of a
+   20,000-point sample with these normals; where it disagrees with some sample
+   point, up to four iPSR iterations from there give a closed surface
    oriented by the majority; points whose normal disagrees firmly with it are
    reversed, the sign repair (step 7) runs again to spread those fixes over
    their regions, and each component is made to point outward again.

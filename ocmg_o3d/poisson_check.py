@@ -28,7 +28,8 @@ from __future__ import annotations
 
 import numpy as np
 
-__all__ = ["poisson_votes", "poisson_signs", "face_normals_at_points"]
+__all__ = ["poisson_votes", "poisson_signs", "face_normals_at_points", "poisson_mesh", "surface_step",
+           "converged_step", "unit_frame"]
 
 #: subsample the Poisson iterations run on, their octree depth and number, and the vote below which a
 #: sign is reversed (calibrated on the train split: BENCHMARKS.md section 4)
@@ -79,6 +80,59 @@ def face_normals_at_points(vertices: np.ndarray, triangles: np.ndarray, tree, n:
     return acc
 
 
+#: iPSR's stopping tolerance (degrees; :func:`ocmg_o3d.eval.ipsr.ipsr_normals`' default), see :func:`converged_step`
+TOL_DEG = 10.0
+
+
+def unit_frame(points: np.ndarray) -> tuple[np.ndarray, np.ndarray, float]:
+    """``(q, centre, scale)``: ``q = (points - centre) / scale`` centred on the bounding box, unit diagonal.
+
+    Poisson runs in this frame, so that survey offsets keep their digits.
+    """
+    centre = (points.min(axis=0) + points.max(axis=0)) / 2
+    scale = float(np.linalg.norm(np.ptp(points, axis=0)))
+    return (points - centre) / scale, centre, scale
+
+
+def surface_step(points: np.ndarray, normals: np.ndarray, tree, *, depth: int, k: int = 10,
+                 point_weight: float = 2.0, n_threads: int = 1):
+    """One iPSR iteration: the Poisson surface of the oriented points, and the normals it gives them.
+
+    Parameters
+    ----------
+    points, normals : ndarray, shape (N, 3), float64
+        Points (best in a unit frame, :func:`unit_frame`) and their current unit normals.
+    tree : scipy.spatial.cKDTree
+        Over ``points``.
+    depth, k, point_weight, n_threads
+        As in :func:`ocmg_o3d.eval.ipsr.ipsr_normals`.
+
+    Returns
+    -------
+    vertices : ndarray (V, 3); triangles : ndarray (F, 3)
+        The surface.
+    new : ndarray (N, 3) float64 or None
+        Each point's area-weighted mean normal of the faces that have it among their ``k`` nearest, its
+        current normal where no face chose it; None when the surface is empty.
+    """
+    v, f = poisson_mesh(points, normals, depth=depth, point_weight=point_weight, n_threads=n_threads)
+    if len(f) == 0:
+        return v, f, None
+    acc = face_normals_at_points(v, f, tree, len(points), k=k)
+    norm = np.linalg.norm(acc, axis=1)
+    new = normals.copy()
+    got = norm > 0
+    new[got] = acc[got] / norm[got, None]
+    return v, f, new
+
+
+def converged_step(old: np.ndarray, new: np.ndarray, tol_deg: float) -> bool:
+    """iPSR's stop: the mean angle change of the 0.1 % most-changed normals is below ``tol_deg``."""
+    change = np.degrees(np.arccos(np.clip(np.einsum("ij,ij->i", new, old), -1.0, 1.0)))
+    top = max(1, int(round(0.001 * len(old))))
+    return bool(np.sort(change)[-top:].mean() < tol_deg)
+
+
 def poisson_votes(points: np.ndarray, normals: np.ndarray, *, n_sample: int = N_SAMPLE, depth: int = DEPTH,
                   max_iter: int = MAX_ITER, min_vote: float = MIN_VOTE, seed: int = 0, tree=None) -> np.ndarray:
     """Each point's agreement with a Poisson surface fitted from the normals (see the module docstring).
@@ -114,7 +168,7 @@ def poisson_votes(points: np.ndarray, normals: np.ndarray, *, n_sample: int = N_
     """
     from scipy.spatial import cKDTree
 
-    from .eval.ipsr import TOL_DEG, converged_step, ipsr_normals, surface_step, unit_frame
+    from .eval.ipsr import ipsr_normals
 
     n = len(points)
     sub = np.sort(np.random.default_rng(seed).choice(n, size=min(int(n_sample), n), replace=False))

@@ -24,61 +24,9 @@ from __future__ import annotations
 
 import numpy as np
 
-__all__ = ["ipsr_normals", "surface_step", "converged_step", "unit_frame"]
+from ..poisson_check import TOL_DEG
 
-#: iPSR's stopping tolerance (degrees), see :func:`converged_step`
-TOL_DEG = 10.0
-
-
-def unit_frame(points: np.ndarray) -> tuple[np.ndarray, np.ndarray, float]:
-    """``(q, centre, scale)``: ``q = (points - centre) / scale`` centred on the bounding box, unit diagonal.
-
-    Poisson runs in this frame, so that survey offsets keep their digits.
-    """
-    centre = (points.min(axis=0) + points.max(axis=0)) / 2
-    scale = float(np.linalg.norm(np.ptp(points, axis=0)))
-    return (points - centre) / scale, centre, scale
-
-
-def surface_step(points: np.ndarray, normals: np.ndarray, tree, *, depth: int, k: int = 10,
-                 point_weight: float = 2.0, n_threads: int = 1):
-    """One iPSR iteration: the Poisson surface of the oriented points, and the normals it gives them.
-
-    Parameters
-    ----------
-    points, normals : ndarray, shape (N, 3), float64
-        Points (best in a unit frame, :func:`unit_frame`) and their current unit normals.
-    tree : scipy.spatial.cKDTree
-        Over ``points``.
-    depth, k, point_weight, n_threads
-        As in :func:`ipsr_normals`.
-
-    Returns
-    -------
-    vertices : ndarray (V, 3); triangles : ndarray (F, 3)
-        The surface.
-    new : ndarray (N, 3) float64 or None
-        Each point's area-weighted mean normal of the faces that have it among their ``k`` nearest, its
-        current normal where no face chose it; None when the surface is empty.
-    """
-    from ..poisson_check import face_normals_at_points, poisson_mesh
-
-    v, f = poisson_mesh(points, normals, depth=depth, point_weight=point_weight, n_threads=n_threads)
-    if len(f) == 0:
-        return v, f, None
-    acc = face_normals_at_points(v, f, tree, len(points), k=k)
-    norm = np.linalg.norm(acc, axis=1)
-    new = normals.copy()
-    got = norm > 0
-    new[got] = acc[got] / norm[got, None]
-    return v, f, new
-
-
-def converged_step(old: np.ndarray, new: np.ndarray, tol_deg: float) -> bool:
-    """iPSR's stop: the mean angle change of the 0.1 % most-changed normals is below ``tol_deg``."""
-    change = np.degrees(np.arccos(np.clip(np.einsum("ij,ij->i", new, old), -1.0, 1.0)))
-    top = max(1, int(round(0.001 * len(old))))
-    return bool(np.sort(change)[-top:].mean() < tol_deg)
+__all__ = ["ipsr_normals"]
 
 
 def _depth(n: int) -> int:
@@ -124,6 +72,7 @@ def ipsr_normals(points, *, init=None, k: int = 10, max_iter: int = 30, tol_deg:
     from scipy.spatial import cKDTree
 
     from .._validation import as_normals, as_points, check_spans_plane
+    from ..poisson_check import converged_step, surface_step, unit_frame
 
     pts = as_points(points, min_points=10)
     check_spans_plane(pts)
