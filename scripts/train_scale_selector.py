@@ -1,7 +1,7 @@
-"""BENCHMARKS.md section 4e: train the per-point scale selector and attach it to a model (train split only).
+"""BENCHMARKS.md section 4e (and 4h): train the per-point scale selector and attach it to a model (train split only).
 
     python scripts/train_scale_selector.py --model shipped --out ocmg_o3d/weights/ocmg_cpu.safetensors \\
-        --seeds 0,1 --cache runs/cache
+        --seeds 0,1 --cache runs/cache --fits-cache runs/fits --queries 8000 --steps 32000 --batch-size 4096
 
 For every train-split cloud (100K points, all six protocol variants, each
 seed of ``--seeds``) except the held-apart validation shapes, the plane fits
@@ -12,7 +12,11 @@ points, with the annotated normals as targets; a
 the protocol's 5000-point evaluation subset) give a table of the
 initialiser's and the selector's unoriented RMSE per variant. The model of
 ``--model`` (its network weights unchanged) is written to ``--out`` with the
-selector inside (config ``scale_hidden``), its ``.json`` and ``.sha256``.
+selector inside (config ``scale_hidden``, and ``scale_steps`` from
+``--agg-steps``), its ``.json`` and ``.sha256``. With ``--fits-cache`` each
+cloud's fits are kept in that folder, so later runs with other sizes or
+schedules skip computing them (the fits, not the training, take most of the
+time).
 """
 from __future__ import annotations
 
@@ -23,6 +27,7 @@ import warnings
 from dataclasses import replace
 
 import numpy as np
+from pathlib import Path
 
 
 def _rmse_u(n: np.ndarray, g: np.ndarray) -> float:
@@ -31,8 +36,12 @@ def _rmse_u(n: np.ndarray, g: np.ndarray) -> float:
     return rmse(angle_errors(n, g, oriented=False))
 
 
-def _samples(names, variants, seeds, queries, cache, eval_subset, progress):
-    """Per cloud: (shape, variant, fit normals, features, initial normals, targets) at its queries."""
+def _samples(names, variants, seeds, queries, cache, eval_subset, progress, fits_cache=None, agg_steps=8):
+    """Per cloud: (shape, variant, fit normals, features, initial normals, targets) at its queries.
+
+    With ``fits_cache`` (a folder), each cloud's arrays are read from / written to an ``.npz`` named after the
+    shape, variant, seed and queries, so that selectors of other sizes and schedules train on the same fits
+    without recomputing them."""
     from tqdm import tqdm
 
     from ocmg_o3d.eval import protocol
@@ -46,14 +55,27 @@ def _samples(names, variants, seeds, queries, cache, eval_subset, progress):
         for seed in seeds:
             for shape in shapes:
                 for s in protocol.make_variants(shape, variants, n_points=100_000, seed=seed):
+                    key = None
+                    if fits_cache is not None:
+                        key = Path(fits_cache) / (f"{s.shape}_{s.variant}_s{seed}_"
+                                                  f"{'eval' if eval_subset else f'q{queries}'}"
+                                                  f"{'' if agg_steps == 8 else f'_a{agg_steps}'}.npz")
+                        if key.is_file():
+                            z = np.load(key)
+                            out.append((s.shape, s.variant, z["n"], z["f"], z["init"], z["g"]))
+                            bar.update()
+                            continue
                     p = s.points
                     # the cache of ocmg-o3d train --cache: initial normals without sign repair, as in training
                     init = cached_initial_normals(s, seed=seed, cache_dir=cache, sign_repair=False)
                     noise = noise_statistic(np.unique(p, axis=0), seed=seed)
                     q = (protocol.eval_subset(len(p)) if eval_subset else
                          np.random.default_rng([seed, 7]).choice(len(p), min(queries, len(p)), replace=False))
-                    n, f = multiscale_fits(p, init, noise=noise, at=q)
+                    n, f = multiscale_fits(p, init, noise=noise, at=q, steps=agg_steps)
                     out.append((s.shape, s.variant, n, f, init[q], s.normals[q]))
+                    if key is not None:
+                        key.parent.mkdir(parents=True, exist_ok=True)
+                        np.savez(key, n=n, f=f, init=init[q], g=s.normals[q])
                     bar.update()
     return out
 
@@ -71,11 +93,15 @@ def main(argv=None) -> int:
     ap.add_argument("--steps", type=int, default=8000)
     ap.add_argument("--seed", type=int, default=0, help="selector initialisation and batches")
     ap.add_argument("--cache", default=None, help="initial-normal cache folder (ocmg-o3d train --cache)")
+    ap.add_argument("--fits-cache", default=None,
+                    help="folder of per-cloud plane fits (.npz), read when present and written otherwise")
+    ap.add_argument("--agg-steps", type=int, default=8, help="wide fits per point (the config's scale_steps)")
+    ap.add_argument("--batch-size", type=int, default=2048)
+    ap.add_argument("--lr", type=float, default=1e-3)
     ap.add_argument("--threads", type=int, default=2)
     ap.add_argument("--no-progress", action="store_true")
     a = ap.parse_args(argv)
     import json
-    from pathlib import Path
 
     import torch
     from safetensors import safe_open
@@ -93,10 +119,11 @@ def main(argv=None) -> int:
     train_names = [s.name for s in protocol.list_shapes("train") if s.name not in set(val_names)]
     variants, seeds = a.variants.split(","), [int(s) for s in a.seeds.split(",")]
     progress = not a.no_progress
-    train = _samples(train_names, variants, seeds, a.queries, a.cache, False, progress)
-    val = _samples(val_names, variants, [0], a.queries, a.cache, True, progress)
+    train = _samples(train_names, variants, seeds, a.queries, a.cache, False, progress, a.fits_cache, a.agg_steps)
+    val = _samples(val_names, variants, [0], a.queries, a.cache, True, progress, a.fits_cache, a.agg_steps)
     cat = [np.concatenate([t[i] for t in train]) for i in (2, 3, 4, 5)]
-    sel = fit_selector(*cat, hidden=a.hidden, steps=a.steps, seed=a.seed, progress=progress)
+    sel = fit_selector(*cat, hidden=a.hidden, steps=a.steps, batch_size=a.batch_size, lr=a.lr, seed=a.seed,
+                       progress=progress)
     rows = {}
     with torch.inference_mode():
         for shape, variant, n, f, init, g in val:
@@ -115,14 +142,15 @@ def main(argv=None) -> int:
         src = shipped_weights_path(a.model)
     with safe_open(str(src), "pt") as fh:  # keep what the source file records about its network
         kept = json.loads((fh.metadata() or {}).get("extra", "{}"))
-    new = OCMGNet(replace(net.config, scale_hidden=a.hidden))
+    new = OCMGNet(replace(net.config, scale_hidden=a.hidden, scale_steps=a.agg_steps))
     state = {k: v for k, v in net.state_dict().items() if not k.startswith("scale_selector.")}
     state.update({f"scale_selector.{k}": v for k, v in sel.state_dict().items()})
     new.load_state_dict(state, strict=True)
     extra = {**{k: v for k, v in kept.items() if k != "scale_selector"}, "scale_selector": {
         "command": "python scripts/train_scale_selector.py " + " ".join(sys.argv[1:] if argv is None else argv),
         "train_shapes": train_names, "val_shapes": val_names, "variants": variants, "seeds": seeds,
-        "queries_per_cloud": a.queries, "train_queries": int(len(cat[0])), "steps": a.steps, "seed": a.seed,
+        "agg_steps": a.agg_steps, "queries_per_cloud": a.queries, "train_queries": int(len(cat[0])), "steps": a.steps,
+        "batch_size": a.batch_size, "lr": a.lr, "seed": a.seed,
         "minutes": round((time.time() - t0) / 60, 1), "validation": table}}
     digest = save_weights(new, a.out, extra=extra)
     print(f"wrote {a.out} (sha256 {digest[:12]}...) in {(time.time() - t0) / 60:.1f} min")

@@ -129,3 +129,30 @@ def test_coincident_points_take_the_reference_normal():
     n, f = multiscale_fits(p, g, noise=0.05)
     assert np.all(np.isfinite(n)) and np.all(np.isfinite(f))
     assert np.allclose(n[0, 0], g[0]), f"a fit without a plane gave {n[0, 0]}, not the reference {g[0]}"
+
+
+def test_more_wide_fits_extend_the_default_ones_and_a_model_carries_their_number(tmp_path):
+    p, g = _noisy_sphere(6000, 0.02, seed=8)
+    n8, f8 = multiscale_fits(p, g, noise=0.1)
+    n14, f14 = multiscale_fits(p, g, noise=0.1, steps=14)
+    assert n14.shape == (6000, n_scales(14), 3) and f14.shape == (6000, n_features(n_scales(14)))
+    s8 = n_scales()
+    # the first fits and their own numbers do not depend on how many follow
+    assert np.array_equal(n14[:, :s8], n8)
+    assert np.array_equal(f14[:, : 6 * s8], f8[:, : 6 * s8]) and f14[0, -1] == f8[0, -1]
+    with pytest.raises(ValueError, match="steps must be at least 1; got 0"):
+        multiscale_fits(p, g, noise=0.1, steps=0)
+    cfg = replace(TINY, scale_steps=14)
+    assert config_from_dict(cfg.to_dict()) == cfg
+    old = {k: v for k, v in TINY.to_dict().items() if k != "scale_steps"}  # a file written before the key
+    assert config_from_dict(old).scale_steps == 8
+    torch.manual_seed(0)
+    net = OCMGNet(cfg).eval()
+    assert net.scale_selector.n_scales == n_scales(14)
+    save_weights(net, tmp_path / "m14.safetensors")
+    back = load_weights(tmp_path / "m14.safetensors")
+    assert back.config.scale_steps == 14
+    q, gq = _noisy_sphere(MIN_POINTS, 0.02, seed=9)
+    init = estimate_initial_normals(q, seed=0)
+    sel = select_scales(q, init, back.scale_selector)
+    assert np.allclose(np.linalg.norm(sel, axis=1), 1.0) and np.all((sel * init).sum(1) > 0)

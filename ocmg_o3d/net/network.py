@@ -51,8 +51,9 @@ class OCMGConfig:
     ``scale_hidden > 0`` adds a per-point scale selector
     (:class:`ocmg_o3d.net.scales.ScaleSelector`, that many hidden units): before
     the patches are built, each initial normal is replaced by a learned blend of
-    it and 11 plane fits, from the 16 nearest points to wide smooth neighbourhoods
-    (same side); ``0``: none.
+    it and ``3 + scale_steps`` plane fits, from the 16 nearest points to wide smooth
+    neighbourhoods (same side); ``0``: none. ``scale_steps`` is the number of wide
+    fits (:func:`ocmg_o3d.net.scales.multiscale_fits`' ``steps``).
     """
 
     name: str = "paper"
@@ -83,13 +84,14 @@ class OCMGConfig:
     sign_augment: bool = True
     patch_span: float = 0.0
     scale_hidden: int = 0
+    scale_steps: int = 8
 
     def to_dict(self) -> dict:
         return {k: list(v) if isinstance(v, tuple) else v for k, v in asdict(self).items()}
 
 
 #: Config keys added after weights were first shipped, with the value that files written before them mean.
-ADDED_KEYS = {"sign_augment": True, "patch_span": 0.0, "scale_hidden": 0}
+ADDED_KEYS = {"sign_augment": True, "patch_span": 0.0, "scale_hidden": 0, "scale_steps": 8}
 
 
 def config_from_dict(d: dict) -> OCMGConfig:
@@ -169,7 +171,7 @@ class OCMGNet(nn.Module):
                                    augment=c.sign_augment)
         self.point_head = PointNormalHead(c.pff_width) if c.patch_to_patch else None
         self.residual_gain = nn.Parameter(torch.tensor(RESIDUAL_GAIN)) if c.init_residual else None
-        self.scale_selector = ScaleSelector(n_scales(), c.scale_hidden) if c.scale_hidden else None
+        self.scale_selector = ScaleSelector(n_scales(c.scale_steps), c.scale_hidden) if c.scale_hidden else None
         if c.init_residual:  # start close to the initial normals: small learned part
             with torch.no_grad():
                 self.wnp.linear.weight.mul_(0.1)

@@ -33,7 +33,8 @@ __all__ = ["BALL_KS", "AGG_K", "AGG_STEPS", "MIN_POINTS", "FEATURES_PER_SCALE", 
 #: The fits: planes of the ``k`` nearest points for each of :data:`BALL_KS`, then of smoothly weighted,
 #: wider neighbourhoods: the moments of each point's ``AGG_K`` nearest points summed over its own ``AGG_K``
 #: nearest, ``1`` to ``AGG_STEPS`` times (each sum widens the support by about one ``AGG_K`` radius, with
-#: weights falling from the centre). 11 fits, from 16 points to about 6 ``AGG_K``-radii across.
+#: weights falling from the centre). 11 fits by default, from 16 points to about 6 ``AGG_K``-radii across;
+#: a model's config ``scale_steps`` may ask for more wide ones.
 BALL_KS = (16, 24, 32)
 AGG_K = 32
 AGG_STEPS = 8
@@ -48,9 +49,9 @@ MIN_POINTS = 20_000
 _ROWS = 65536
 
 
-def n_scales() -> int:
-    """Number of fits of :func:`multiscale_fits`."""
-    return len(BALL_KS) + AGG_STEPS
+def n_scales(steps: int = AGG_STEPS) -> int:
+    """Number of fits of :func:`multiscale_fits` with ``steps`` wide fits."""
+    return len(BALL_KS) + int(steps)
 
 
 def n_features(n_fits: int) -> int:
@@ -94,12 +95,12 @@ def _smallest_eigen(s6: np.ndarray):
 
 
 def multiscale_fits(points: np.ndarray, reference: np.ndarray, *, noise: float, at: np.ndarray | None = None,
-                    tree: cKDTree | None = None, chunk: int = 16384, workers: int = -1
-                    ) -> tuple[np.ndarray, np.ndarray]:
+                    tree: cKDTree | None = None, chunk: int = 16384, workers: int = -1,
+                    steps: int = AGG_STEPS) -> tuple[np.ndarray, np.ndarray]:
     """Plane fits of growing neighbourhoods of each point, with numbers that describe them.
 
     Fits: the plane of the ``k`` nearest points for each ``k`` of
-    :data:`BALL_KS` (one KD-tree query, prefix sums), then ``AGG_STEPS`` wider
+    :data:`BALL_KS` (one KD-tree query, prefix sums), then ``steps`` wider
     ones: the moments (count, sum, sum of outer products) of each point's
     ``AGG_K`` nearest are summed over its ``AGG_K`` nearest, and that sum again,
     so step ``s`` weighs points by the number of ``s``-step neighbour paths to
@@ -131,6 +132,9 @@ def multiscale_fits(points: np.ndarray, reference: np.ndarray, *, noise: float, 
         Points per KD-tree query.
     workers : int, default -1
         KD-tree query threads (-1: all cores).
+    steps : int, default AGG_STEPS (8)
+        Number of wide fits (a model's config ``scale_steps``). The fits and
+        per-fit numbers of a smaller ``steps`` are the first ones of a larger.
 
     Returns
     -------
@@ -140,6 +144,9 @@ def multiscale_fits(points: np.ndarray, reference: np.ndarray, *, noise: float, 
     """
     from scipy.sparse import csr_matrix
 
+    steps = int(steps)
+    if steps < 1:
+        raise ValueError(f"steps must be at least 1; got {steps}")
     n = len(points)
     at = np.arange(n) if at is None else np.asarray(at, dtype=np.int64)
     tree = cKDTree(points) if tree is None else tree
@@ -155,12 +162,12 @@ def multiscale_fits(points: np.ndarray, reference: np.ndarray, *, noise: float, 
     def adjacency(k):
         return csr_matrix((np.ones(n * k), graph[:, :k].ravel(), np.arange(0, n * k + 1, k)), shape=(n, n))
 
-    s_n = len(ks) + AGG_STEPS
+    s_n = len(ks) + steps
     nrm = np.empty((len(at), s_n, 3))
     feats = np.empty((len(at), n_features(s_n)), np.float32)
     per = feats[:, : s_n * FEATURES_PER_SCALE].reshape(len(at), s_n, FEATURES_PER_SCALE)  # a view
     tr = np.empty((len(at), s_n))
-    size = np.log(np.asarray([k / ks[0] for k in ks] + [2.0 + s for s in range(AGG_STEPS)]))
+    size = np.log(np.asarray([k / ks[0] for k in ks] + [2.0 + s for s in range(steps)]))
 
     def describe(j, moments):  # one fit's moments (B, 10) at the queries -> its normal and numbers
         for c0 in range(0, len(at), _ROWS):
@@ -188,7 +195,7 @@ def multiscale_fits(points: np.ndarray, reference: np.ndarray, *, noise: float, 
         describe(j, (adjacency(k) @ raw)[at])
     a = adjacency(kg)
     cur = a @ raw
-    for step in range(AGG_STEPS):
+    for step in range(steps):
         cur = a @ cur
         describe(len(ks) + step, cur[at])
     cur = a = graph = raw = None  # free before the features are finished
@@ -253,7 +260,7 @@ def select_scales(points: np.ndarray, init: np.ndarray, selector: ScaleSelector,
     from ..initializer import noise_statistic
 
     noise = noise_statistic(np.unique(points, axis=0), seed=seed)
-    normals, feats = multiscale_fits(points, init, noise=noise, tree=tree)
+    normals, feats = multiscale_fits(points, init, noise=noise, tree=tree, steps=selector.n_scales - len(BALL_KS))
     out = np.empty_like(init)
     dtype = next(selector.parameters()).dtype
     device = next(selector.parameters()).device
