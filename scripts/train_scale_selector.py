@@ -25,9 +25,9 @@ import sys
 import time
 import warnings
 from dataclasses import replace
+from pathlib import Path
 
 import numpy as np
-from pathlib import Path
 
 
 def _rmse_u(n: np.ndarray, g: np.ndarray) -> float:
@@ -36,7 +36,7 @@ def _rmse_u(n: np.ndarray, g: np.ndarray) -> float:
     return rmse(angle_errors(n, g, oriented=False))
 
 
-def _samples(names, variants, seeds, queries, cache, eval_subset, progress, fits_cache=None, agg_steps=8):
+def _samples(names, variants, seeds, queries, cache, eval_subset, progress, fits_cache, agg_steps):
     """Per cloud: (shape, variant, fit normals, features, initial normals, targets) at its queries.
 
     With ``fits_cache`` (a folder), each cloud's arrays are read from / written to an ``.npz`` named after the
@@ -46,7 +46,7 @@ def _samples(names, variants, seeds, queries, cache, eval_subset, progress, fits
 
     from ocmg_o3d.eval import protocol
     from ocmg_o3d.initializer import noise_statistic
-    from ocmg_o3d.net.scales import multiscale_fits
+    from ocmg_o3d.net.scales import AGG_STEPS, multiscale_fits
     from ocmg_o3d.net.training import cached_initial_normals
 
     shapes = protocol.list_shapes("train", names=names)
@@ -59,7 +59,7 @@ def _samples(names, variants, seeds, queries, cache, eval_subset, progress, fits
                     if fits_cache is not None:
                         key = Path(fits_cache) / (f"{s.shape}_{s.variant}_s{seed}_"
                                                   f"{'eval' if eval_subset else f'q{queries}'}"
-                                                  f"{'' if agg_steps == 8 else f'_a{agg_steps}'}.npz")
+                                                  f"{'' if agg_steps == AGG_STEPS else f'_a{agg_steps}'}.npz")
                         if key.is_file():
                             z = np.load(key)
                             out.append((s.shape, s.variant, z["n"], z["f"], z["init"], z["g"]))
@@ -94,8 +94,10 @@ def main(argv=None) -> int:
     ap.add_argument("--seed", type=int, default=0, help="selector initialisation and batches")
     ap.add_argument("--cache", default=None, help="initial-normal cache folder (ocmg-o3d train --cache)")
     ap.add_argument("--fits-cache", default=None,
-                    help="folder of per-cloud plane fits (.npz), read when present and written otherwise")
-    ap.add_argument("--agg-steps", type=int, default=8, help="wide fits per point (the config's scale_steps)")
+                    help="folder of per-cloud plane fits (.npz), read when present and written otherwise "
+                         "(keyed by shape, variant, seed, queries and --agg-steps: empty it when the fits' code changes)")
+    ap.add_argument("--agg-steps", type=int, default=None,
+                    help="wide fits per point (the config's scale_steps; default ocmg_o3d.net.scales.AGG_STEPS)")
     ap.add_argument("--batch-size", type=int, default=2048)
     ap.add_argument("--lr", type=float, default=1e-3)
     ap.add_argument("--threads", type=int, default=2)
@@ -109,7 +111,7 @@ def main(argv=None) -> int:
     from ocmg_o3d.eval import protocol
     from ocmg_o3d.net.checkpoint import save_weights
     from ocmg_o3d.net.network import OCMGNet
-    from ocmg_o3d.net.scales import fit_selector
+    from ocmg_o3d.net.scales import AGG_STEPS, fit_selector
     from ocmg_o3d.refine import _resolve_model, shipped_weights_path
 
     warnings.simplefilter("ignore")  # open shapes warn that their global sign is a guess; unoriented here
@@ -119,6 +121,8 @@ def main(argv=None) -> int:
     train_names = [s.name for s in protocol.list_shapes("train") if s.name not in set(val_names)]
     variants, seeds = a.variants.split(","), [int(s) for s in a.seeds.split(",")]
     progress = not a.no_progress
+    if a.agg_steps is None:
+        a.agg_steps = AGG_STEPS
     train = _samples(train_names, variants, seeds, a.queries, a.cache, False, progress, a.fits_cache, a.agg_steps)
     val = _samples(val_names, variants, [0], a.queries, a.cache, True, progress, a.fits_cache, a.agg_steps)
     cat = [np.concatenate([t[i] for t in train]) for i in (2, 3, 4, 5)]
