@@ -13,7 +13,7 @@ the protocol's 5000-point evaluation subset) give a table of the
 initialiser's and the selector's unoriented RMSE per variant. The model of
 ``--model`` (its network weights unchanged) is written to ``--out`` with the
 selector inside (config ``scale_hidden``, and ``scale_steps`` from
-``--agg-steps``), its ``.json`` and ``.sha256``. With ``--fits-cache`` each
+``--agg-steps``, ``scale_context`` from ``--context``), its ``.json`` and ``.sha256``. With ``--fits-cache`` each
 cloud's fits are kept in that folder, so later runs with other sizes or
 schedules skip computing them (the fits, not the training, take most of the
 time).
@@ -36,7 +36,7 @@ def _rmse_u(n: np.ndarray, g: np.ndarray) -> float:
     return rmse(angle_errors(n, g, oriented=False))
 
 
-def _samples(names, variants, seeds, queries, cache, eval_subset, progress, fits_cache, agg_steps):
+def _samples(names, variants, seeds, queries, cache, eval_subset, progress, fits_cache, agg_steps, context):
     """Per cloud: (shape, variant, fit normals, features, initial normals, targets) at its queries.
 
     With ``fits_cache`` (a folder), each cloud's arrays are read from / written to an ``.npz`` named after the
@@ -59,7 +59,8 @@ def _samples(names, variants, seeds, queries, cache, eval_subset, progress, fits
                     if fits_cache is not None:
                         key = Path(fits_cache) / (f"{s.shape}_{s.variant}_s{seed}_"
                                                   f"{'eval' if eval_subset else f'q{queries}'}"
-                                                  f"{'' if agg_steps == AGG_STEPS else f'_a{agg_steps}'}.npz")
+                                                  f"{'' if agg_steps == AGG_STEPS else f'_a{agg_steps}'}"
+                                                  f"{f'_c{context}' if context else ''}.npz")
                         if key.is_file():
                             z = np.load(key)
                             out.append((s.shape, s.variant, z["n"], z["f"], z["init"], z["g"]))
@@ -71,7 +72,7 @@ def _samples(names, variants, seeds, queries, cache, eval_subset, progress, fits
                     noise = noise_statistic(np.unique(p, axis=0), seed=seed)
                     q = (protocol.eval_subset(len(p)) if eval_subset else
                          np.random.default_rng([seed, 7]).choice(len(p), min(queries, len(p)), replace=False))
-                    n, f = multiscale_fits(p, init, noise=noise, at=q, steps=agg_steps)
+                    n, f = multiscale_fits(p, init, noise=noise, at=q, steps=agg_steps, context=context)
                     out.append((s.shape, s.variant, n, f, init[q], s.normals[q]))
                     if key is not None:
                         key.parent.mkdir(parents=True, exist_ok=True)
@@ -95,9 +96,20 @@ def main(argv=None) -> int:
     ap.add_argument("--cache", default=None, help="initial-normal cache folder (ocmg-o3d train --cache)")
     ap.add_argument("--fits-cache", default=None,
                     help="folder of per-cloud plane fits (.npz), read when present and written otherwise "
-                         "(keyed by shape, variant, seed, queries and --agg-steps: empty it when the fits' code changes)")
+                         "(keyed by shape, variant, seed, queries, --agg-steps and --context: empty it when the "
+                         "fits' code changes)")
     ap.add_argument("--agg-steps", type=int, default=None,
                     help="wide fits per point (the config's scale_steps; default ocmg_o3d.net.scales.AGG_STEPS)")
+    ap.add_argument("--context", type=int, default=0,
+                    help="neighbours of the fits' agreement features (the config's scale_context; 0: none)")
+    ap.add_argument("--loss", choices=("cosine", "angle"), default="cosine",
+                    help="1 - |cos| or the squared unoriented angle (ocmg_o3d.net.scales.fit_selector)")
+    ap.add_argument("--members", type=int, default=1,
+                    help="selectors trained one after the other (seeds --seed, --seed + 1, ...) whose weights are "
+                         "averaged (the config's scale_members)")
+    ap.add_argument("--ensemble-of", default=None,
+                    help="comma-separated model files of this script (one member each, the same fits and features): "
+                         "average their selectors instead of training one")
     ap.add_argument("--batch-size", type=int, default=2048)
     ap.add_argument("--lr", type=float, default=1e-3)
     ap.add_argument("--threads", type=int, default=2)
@@ -111,7 +123,7 @@ def main(argv=None) -> int:
     from ocmg_o3d.eval import protocol
     from ocmg_o3d.net.checkpoint import save_weights
     from ocmg_o3d.net.network import OCMGNet
-    from ocmg_o3d.net.scales import AGG_STEPS, fit_selector
+    from ocmg_o3d.net.scales import AGG_STEPS, BALL_KS, ensemble, fit_selector
     from ocmg_o3d.refine import _resolve_model, shipped_weights_path
 
     warnings.simplefilter("ignore")  # open shapes warn that their global sign is a guess; unoriented here
@@ -123,11 +135,26 @@ def main(argv=None) -> int:
     progress = not a.no_progress
     if a.agg_steps is None:
         a.agg_steps = AGG_STEPS
-    train = _samples(train_names, variants, seeds, a.queries, a.cache, False, progress, a.fits_cache, a.agg_steps)
-    val = _samples(val_names, variants, [0], a.queries, a.cache, True, progress, a.fits_cache, a.agg_steps)
-    cat = [np.concatenate([t[i] for t in train]) for i in (2, 3, 4, 5)]
-    sel = fit_selector(*cat, hidden=a.hidden, steps=a.steps, batch_size=a.batch_size, lr=a.lr, seed=a.seed,
-                       progress=progress)
+    members = None
+    if a.ensemble_of:  # the members' own fits and features, not the options
+        files = a.ensemble_of.split(",")
+        sel = ensemble([_resolve_model(f).scale_selector for f in files])
+        a.hidden, a.context, a.agg_steps = sel.hidden, sel.context, sel.n_scales - len(BALL_KS)
+        train_queries, members = None, []
+        for f in files:  # what each member's file records about its training
+            with safe_open(f, "pt") as fh:
+                members.append(json.loads((fh.metadata() or {}).get("extra", "{}")).get("scale_selector", {})
+                               .get("command", f))
+    else:
+        train = _samples(train_names, variants, seeds, a.queries, a.cache, False, progress, a.fits_cache,
+                         a.agg_steps, a.context)
+        cat = [np.concatenate([t[i] for t in train]) for i in (2, 3, 4, 5)]
+        train = None
+        train_queries = int(len(cat[0]))
+        sel = ensemble([fit_selector(*cat, hidden=a.hidden, steps=a.steps, batch_size=a.batch_size, lr=a.lr,
+                                     seed=a.seed + i, context=a.context, loss=a.loss, progress=progress)
+                        for i in range(a.members)])
+    val = _samples(val_names, variants, [0], a.queries, a.cache, True, progress, a.fits_cache, a.agg_steps, a.context)
     rows = {}
     with torch.inference_mode():
         for shape, variant, n, f, init, g in val:
@@ -146,16 +173,21 @@ def main(argv=None) -> int:
         src = shipped_weights_path(a.model)
     with safe_open(str(src), "pt") as fh:  # keep what the source file records about its network
         kept = json.loads((fh.metadata() or {}).get("extra", "{}"))
-    new = OCMGNet(replace(net.config, scale_hidden=a.hidden, scale_steps=a.agg_steps))
+    new = OCMGNet(replace(net.config, scale_hidden=a.hidden, scale_steps=a.agg_steps,
+                              scale_context=a.context, scale_members=sel.members))
     state = {k: v for k, v in net.state_dict().items() if not k.startswith("scale_selector.")}
     state.update({f"scale_selector.{k}": v for k, v in sel.state_dict().items()})
     new.load_state_dict(state, strict=True)
-    extra = {**{k: v for k, v in kept.items() if k != "scale_selector"}, "scale_selector": {
-        "command": "python scripts/train_scale_selector.py " + " ".join(sys.argv[1:] if argv is None else argv),
-        "train_shapes": train_names, "val_shapes": val_names, "variants": variants, "seeds": seeds,
-        "agg_steps": a.agg_steps, "queries_per_cloud": a.queries, "train_queries": int(len(cat[0])), "steps": a.steps,
-        "batch_size": a.batch_size, "lr": a.lr, "seed": a.seed,
-        "minutes": round((time.time() - t0) / 60, 1), "validation": table}}
+    record = {"command": "python scripts/train_scale_selector.py " + " ".join(sys.argv[1:] if argv is None else argv),
+              "train_shapes": train_names, "val_shapes": val_names, "variants": variants, "agg_steps": a.agg_steps,
+              "context": a.context, "members": sel.members}
+    if members is not None:  # each member's own training is in its command
+        record["ensemble_of"] = members
+    else:
+        record.update({"seeds": seeds, "loss": a.loss, "queries_per_cloud": a.queries, "train_queries": train_queries,
+                       "steps": a.steps, "batch_size": a.batch_size, "lr": a.lr, "seed": a.seed})
+    record.update({"minutes": round((time.time() - t0) / 60, 1), "validation": table})
+    extra = {**{k: v for k, v in kept.items() if k != "scale_selector"}, "scale_selector": record}
     digest = save_weights(new, a.out, extra=extra)
     print(f"wrote {a.out} (sha256 {digest[:12]}...) in {(time.time() - t0) / 60:.1f} min")
     return 0

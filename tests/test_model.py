@@ -20,7 +20,8 @@ def test_shipped_weights_load_strictly_and_hash_matches():
     assert path.stat().st_size < 25e6, f"weights are {path.stat().st_size / 1e6:.1f} MB"
     recorded = path.with_suffix(".sha256").read_text().split()[0]
     assert sha256_of(path) == recorded
-    shipped = replace(CPU_P2P_RES, scale_hidden=128)  # the network and its per-point scale selector
+    # the network and its per-point scale selector (three members, with the neighbours' agreement features)
+    shipped = replace(CPU_P2P_RES, scale_hidden=128, scale_context=16, scale_members=3)
     net = load_weights(path, config=shipped)  # strict: hash, config, every tensor
     assert net.config == shipped and net.scale_selector is not None and not net.training
 
@@ -56,8 +57,8 @@ def _refine_vs_init(shape: str, variant: str, n_points: int):
 
 
 def test_default_refine_beats_the_initialiser():
-    """Sharp cube, low noise, 30K points: measured unoriented and oriented RMSE 4.50 (init) -> 3.25 (0.72x; 3.50
-    before the scale selector).
+    """Sharp cube, low noise, 30K points: measured unoriented and oriented RMSE 4.50 (init) -> 3.28 (0.73x; 3.25
+    with the single-member scale selector, 3.50 before any).
 
     An identity model gives 1.0x and fails; the tolerance (0.9x) leaves room for float and platform noise only.
     """
@@ -69,8 +70,8 @@ def test_default_refine_beats_the_initialiser():
 
 
 @pytest.mark.xfail(strict=True, reason="known shortfall (issue 4): on the smooth cube with med noise the shipped "
-                   "model does not beat the initialiser (measured unoriented RMSE 3.65 vs 3.41 at 50K points with the "
-                   "scale selector, 3.47 before it); strict, so a model that passes turns this into a failure to "
+                   "model does not beat the initialiser (measured unoriented RMSE 3.53 vs 3.41 at 50K points with the "
+                   "three-member scale selector, 3.65 with the single one, 3.47 before any); strict, so a model that passes turns this into a failure to "
                    "be updated")
 def test_default_refine_beats_the_initialiser_at_med_noise_on_smooth_shapes():
     sc = _refine_vs_init("cube_analytic_smooth", "med", 50_000)

@@ -8,8 +8,8 @@ import torch
 from ocmg_o3d.initializer import estimate_initial_normals, noise_statistic
 from ocmg_o3d.net.checkpoint import load_weights, save_weights
 from ocmg_o3d.net.network import CPU_P2P_RES, OCMGNet, config_from_dict
-from ocmg_o3d.net.scales import (_PAIRS, MIN_POINTS, _smallest_eigen, fit_selector, multiscale_fits, n_features,
-                                 n_scales, select_scales)
+from ocmg_o3d.net.scales import (_PAIRS, CONTEXT_FEATURES, MIN_POINTS, _smallest_eigen, ensemble, fit_selector,
+                                 multiscale_fits, n_features, n_scales, select_scales)
 from ocmg_o3d.refine import refine_normals_array
 
 TINY = replace(CPU_P2P_RES, name="tiny-scales", n_patch=48, n_sample=64, qstn_widths=(16, 32, 64),
@@ -24,6 +24,20 @@ def _noisy_sphere(n, sigma, seed=0):
 
 def _rmse_u(n, g):
     return float(np.sqrt(np.mean(np.degrees(np.arccos(np.abs((n * g).sum(-1)).clip(0, 1))) ** 2)))
+
+
+def _saved_and_applied(net, path, seed):
+    """Save ``net``, load it strictly, compare every tensor, and apply the loaded selector to a noisy sphere
+    (unit normals on the initial ones' side); returns the loaded model."""
+    save_weights(net, path)
+    back = load_weights(path)
+    for k, v in net.state_dict().items():
+        assert torch.equal(v, back.state_dict()[k]), k
+    q, _ = _noisy_sphere(MIN_POINTS, 0.02, seed=seed)
+    init = estimate_initial_normals(q, seed=0)
+    sel = select_scales(q, init, back.scale_selector)
+    assert np.allclose(np.linalg.norm(sel, axis=1), 1.0) and np.all((sel * init).sum(1) > 0)
+    return back
 
 
 def test_closed_form_eigen_matches_numpy():
@@ -73,7 +87,8 @@ def test_fits_of_tiny_clouds_are_finite(n):
     assert np.all(np.isfinite(nrm)) and np.all(np.isfinite(f)) and nrm.shape == (n, n_scales(), 3)
 
 
-def test_fitted_selector_beats_its_reference_on_an_unseen_cloud_and_is_reproducible():
+@pytest.mark.parametrize("loss", ["cosine", "angle"])
+def test_fitted_selector_beats_its_reference_on_an_unseen_cloud_and_is_reproducible(loss):
     data = []
     for seed, sigma in ((0, 0.01), (2, 0.03), (4, 0.05)):
         p, g = _noisy_sphere(8000, sigma, seed=seed)
@@ -82,8 +97,8 @@ def test_fitted_selector_beats_its_reference_on_an_unseen_cloud_and_is_reproduci
         n, f = multiscale_fits(p, init, noise=noise_statistic(p), at=q)
         data.append((n, f, init[q], g[q]))
     train = [np.concatenate([d[i] for d in data[:2]]) for i in range(4)]
-    sel = fit_selector(*train, hidden=32, steps=300, seed=0, progress=False)
-    again = fit_selector(*train, hidden=32, steps=300, seed=0, progress=False)
+    sel = fit_selector(*train, hidden=32, steps=300, seed=0, loss=loss, progress=False)
+    again = fit_selector(*train, hidden=32, steps=300, seed=0, loss=loss, progress=False)
     for k, v in sel.state_dict().items():
         assert torch.equal(v, again.state_dict()[k]), f"same seed, different {k}"
     n, f, ref, g = data[2]  # a noise level it did not see
@@ -92,6 +107,8 @@ def test_fitted_selector_beats_its_reference_on_an_unseen_cloud_and_is_reproduci
     assert np.all((out * ref).sum(1) > 0), "the selector changed a sign"
     e_ref, e_out = _rmse_u(ref, g), _rmse_u(out, g)
     assert e_out < 0.7 * e_ref, f"selector {e_out:.2f} deg vs its 16-point reference {e_ref:.2f} (expected < 0.7x)"
+    with pytest.raises(ValueError, match="loss must be 'cosine' or 'angle'; got 'l1'"):
+        fit_selector(*train, steps=1, loss="l1", progress=False)
 
 
 def test_model_with_a_selector_round_trips_and_refines(tmp_path):
@@ -156,3 +173,68 @@ def test_more_wide_fits_extend_the_default_ones_and_a_model_carries_their_number
     init = estimate_initial_normals(q, seed=0)
     sel = select_scales(q, init, back.scale_selector)
     assert np.allclose(np.linalg.norm(sel, axis=1), 1.0) and np.all((sel * init).sum(1) > 0)
+
+
+def test_context_features_append_to_the_plain_ones_and_tell_a_ragged_scale_from_a_smooth_one(tmp_path):
+    p, g = _noisy_sphere(6000, 0.03, seed=11)
+    n0, f0 = multiscale_fits(p, g, noise=0.1)
+    n1, f1 = multiscale_fits(p, g, noise=0.1, context=16)
+    s = n_scales()
+    assert f1.shape == (6000, n_features(s, 16)) and n_features(s, 16) == n_features(s) + CONTEXT_FEATURES * s
+    assert np.array_equal(n1, n0) and np.array_equal(f1[:, : f0.shape[1]], f0), "context changed the plain features"
+    assert np.all(np.isfinite(f1))
+    at = np.array([0, 9, 3000, 5999])
+    n2, f2 = multiscale_fits(p, g, noise=0.1, context=16, at=at)
+    assert np.array_equal(n2, n1[at]) and np.array_equal(f2, f1[at]), "a subset's context differs from the whole's"
+    ctx = f1[:, f0.shape[1]:].reshape(6000, s, CONTEXT_FEATURES)
+    # log(1 - |mean neighbour normal|): the 16-point fit is noisier (more ragged) than the widest one at this noise
+    gap = float(np.median(ctx[:, 0, 0] - ctx[:, -1, 0]))
+    assert gap > 1.0, f"ragged 16-point field only {gap:.2f} above the widest fit's (log units; expected > 1)"
+    r = np.linalg.qr(np.random.default_rng(12).normal(size=(3, 3)))[0]
+    _, f3 = multiscale_fits(p @ r.T, g @ r.T, noise=0.1, context=16)
+    dev = np.percentile(np.abs(f3 - f1), 99)
+    assert dev < 1e-2, f"context features change under rotation by {dev:.2e} (99th percentile)"
+    for bad in (-1, 33):
+        with pytest.raises(ValueError, match=f"context must be between 0 and 32; got {bad}"):
+            multiscale_fits(p, g, noise=0.1, context=bad)
+    cfg = replace(TINY, scale_context=16)
+    old = {k: v for k, v in TINY.to_dict().items() if k != "scale_context"}  # a file written before the key
+    assert config_from_dict(old).scale_context == 0 and config_from_dict(cfg.to_dict()) == cfg
+    torch.manual_seed(0)
+    back = _saved_and_applied(OCMGNet(cfg).eval(), tmp_path / "ctx.safetensors", seed=13)
+    assert back.scale_selector.context == 16 and back.config.scale_context == 16
+    with pytest.raises(ValueError, match="features have 77 columns; 11 fits with context 16 need 99"):
+        fit_selector(n0[:50], f0[:50], g[:50], g[:50], steps=1, context=16, progress=False)
+
+
+def test_an_ensemble_averages_its_members_weights_and_a_model_carries_it(tmp_path):
+    p, g = _noisy_sphere(8000, 0.03, seed=21)
+    init = estimate_initial_normals(p, k=16, seed=0)
+    q = np.random.default_rng(21).choice(len(p), 1500, replace=False)
+    n, f = multiscale_fits(p, init, noise=noise_statistic(p), at=q)
+    data = (n, f, init[q], g[q])
+    a, b = (fit_selector(*data, hidden=16, steps=50, seed=s, progress=False) for s in (0, 1))
+    both = ensemble([a, b])
+    assert both.members == 2 and both.hidden == 16
+    x = torch.from_numpy(f)
+    with torch.no_grad():
+        mean = 0.5 * (a.weights(x) + b.weights(x))
+        got = both.weights(x)
+        one = ensemble([a])
+        assert one.members == 1 and torch.equal(one.weights(x), a.weights(x)), "a one-member ensemble differs"
+    gap = float((got - mean).abs().max())
+    assert gap < 1e-6, f"ensemble weights differ from the members' mean by {gap:.1e}"
+    assert not torch.allclose(a.weights(x), b.weights(x)), "two seeds gave the same member: nothing to average"
+    other = fit_selector(*data, hidden=8, steps=5, seed=0, progress=False)
+    with pytest.raises(ValueError, match="must share the fits, the context, the size"):
+        ensemble([a, other])
+    with pytest.raises(ValueError, match="one or more single-member selectors"):
+        ensemble([both])
+    cfg = replace(TINY, scale_members=2)
+    old = {k: v for k, v in TINY.to_dict().items() if k != "scale_members"}  # a file written before the key
+    assert config_from_dict(old).scale_members == 1 and config_from_dict(cfg.to_dict()) == cfg
+    torch.manual_seed(0)
+    net = OCMGNet(cfg).eval()
+    assert net.scale_selector.members == 2
+    back = _saved_and_applied(net, tmp_path / "ens.safetensors", seed=22)  # strict: every member's tensors
+    assert back.scale_selector.members == 2

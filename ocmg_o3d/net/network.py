@@ -53,7 +53,10 @@ class OCMGConfig:
     the patches are built, each initial normal is replaced by a learned blend of
     it and ``3 + scale_steps`` plane fits, from the 16 nearest points to wide smooth
     neighbourhoods (same side); ``0``: none. ``scale_steps`` is the number of wide
-    fits (:func:`ocmg_o3d.net.scales.multiscale_fits`' ``steps``).
+    fits (:func:`ocmg_o3d.net.scales.multiscale_fits`' ``steps``), ``scale_context``
+    the neighbours over which the selector sees how each fit's normals agree
+    (its ``context``; ``0``: not at all), ``scale_members`` the number of MLPs
+    whose weights it averages.
     """
 
     name: str = "paper"
@@ -85,13 +88,16 @@ class OCMGConfig:
     patch_span: float = 0.0
     scale_hidden: int = 0
     scale_steps: int = 8
+    scale_context: int = 0
+    scale_members: int = 1
 
     def to_dict(self) -> dict:
         return {k: list(v) if isinstance(v, tuple) else v for k, v in asdict(self).items()}
 
 
 #: Config keys added after weights were first shipped, with the value that files written before them mean.
-ADDED_KEYS = {"sign_augment": True, "patch_span": 0.0, "scale_hidden": 0, "scale_steps": 8}
+ADDED_KEYS = {"sign_augment": True, "patch_span": 0.0, "scale_hidden": 0, "scale_steps": 8, "scale_context": 0,
+              "scale_members": 1}
 
 
 def config_from_dict(d: dict) -> OCMGConfig:
@@ -171,7 +177,8 @@ class OCMGNet(nn.Module):
                                    augment=c.sign_augment)
         self.point_head = PointNormalHead(c.pff_width) if c.patch_to_patch else None
         self.residual_gain = nn.Parameter(torch.tensor(RESIDUAL_GAIN)) if c.init_residual else None
-        self.scale_selector = ScaleSelector(n_scales(c.scale_steps), c.scale_hidden) if c.scale_hidden else None
+        self.scale_selector = (ScaleSelector(n_scales(c.scale_steps), c.scale_hidden, c.scale_context,
+                                             c.scale_members) if c.scale_hidden else None)
         if c.init_residual:  # start close to the initial normals: small learned part
             with torch.no_grad():
                 self.wnp.linear.weight.mul_(0.1)

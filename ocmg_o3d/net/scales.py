@@ -27,8 +27,8 @@ import torch
 from scipy.spatial import cKDTree
 from torch import nn
 
-__all__ = ["BALL_KS", "AGG_K", "AGG_STEPS", "MIN_POINTS", "FEATURES_PER_SCALE", "n_scales", "n_features", "multiscale_fits",
-           "ScaleSelector", "select_scales", "fit_selector"]
+__all__ = ["BALL_KS", "AGG_K", "AGG_STEPS", "MIN_POINTS", "FEATURES_PER_SCALE", "CONTEXT_FEATURES", "n_scales",
+           "n_features", "multiscale_fits", "ScaleSelector", "ensemble", "select_scales", "fit_selector"]
 
 #: The fits: planes of the ``k`` nearest points for each of :data:`BALL_KS`, then of smoothly weighted,
 #: wider neighbourhoods: the moments of each point's ``AGG_K`` nearest points summed over its own ``AGG_K``
@@ -40,6 +40,8 @@ AGG_K = 32
 AGG_STEPS = 8
 #: Numbers describing each fit (see :func:`multiscale_fits`).
 FEATURES_PER_SCALE = 6
+#: Numbers per fit describing how its normals agree across a point's neighbours (``context > 0``).
+CONTEXT_FEATURES = 2
 _PAIRS = ((0, 0), (0, 1), (0, 2), (1, 1), (1, 2), (2, 2))
 #: Clouds with fewer points keep their initial normals: the widest fits reach a few thousand points, a
 #: large part of such a cloud, unlike the 100K-point clouds the selector is trained on (a 60-point sphere:
@@ -54,9 +56,10 @@ def n_scales(steps: int = AGG_STEPS) -> int:
     return len(BALL_KS) + int(steps)
 
 
-def n_features(n_fits: int) -> int:
-    """Length of a query's feature vector for ``n_fits`` fits: per fit, then adjacent agreements, then 1 global."""
-    return FEATURES_PER_SCALE * n_fits + (n_fits - 1) + 1
+def n_features(n_fits: int, context: int = 0) -> int:
+    """Length of a query's feature vector for ``n_fits`` fits: per fit, then adjacent agreements, then 1 global,
+    then (``context > 0``) :data:`CONTEXT_FEATURES` per fit."""
+    return FEATURES_PER_SCALE * n_fits + (n_fits - 1) + 1 + (CONTEXT_FEATURES * n_fits if context else 0)
 
 
 def _prefix(a: np.ndarray, ks) -> np.ndarray:
@@ -96,7 +99,7 @@ def _smallest_eigen(s6: np.ndarray):
 
 def multiscale_fits(points: np.ndarray, reference: np.ndarray, *, noise: float, at: np.ndarray | None = None,
                     tree: cKDTree | None = None, chunk: int = 16384, workers: int = -1,
-                    steps: int = AGG_STEPS) -> tuple[np.ndarray, np.ndarray]:
+                    steps: int = AGG_STEPS, context: int = 0) -> tuple[np.ndarray, np.ndarray]:
     """Plane fits of growing neighbourhoods of each point, with numbers that describe them.
 
     Fits: the plane of the ``k`` nearest points for each ``k`` of
@@ -111,8 +114,13 @@ def multiscale_fits(points: np.ndarray, reference: np.ndarray, *, noise: float, 
     over the first fit's, and the log of the number of distinct points it
     spans over the first fit's (``log(k / 16)`` for the balls, the step for the
     others); then the agreement of each fit's normal with the next one's; then
-    the log of the cloud's noise statistic. Rotating the points rotates the
-    normals and leaves the features (up to rounding).
+    the log of the cloud's noise statistic; then, with ``context > 0``, for
+    each fit how its normals agree over the point's ``context`` nearest (the
+    length of their mean, and the cosine between the point's own normal and
+    that mean, each as ``log(1 - x)``: a scale too small for the noise gives
+    a ragged field).
+    Rotating the points rotates the normals and leaves the features (up to
+    rounding).
 
     Parameters
     ----------
@@ -135,6 +143,11 @@ def multiscale_fits(points: np.ndarray, reference: np.ndarray, *, noise: float, 
     steps : int, default AGG_STEPS (8)
         Number of wide fits (a model's config ``scale_steps``). The fits and
         per-fit numbers of a smaller ``steps`` are the first ones of a larger.
+    context : int, default 0
+        Neighbours of the agreement features (a model's config
+        ``scale_context``, at most ``AGG_K``); ``0``: none. With ``context``
+        the fits are described at every point, whatever ``at``. The other
+        features do not depend on it.
 
     Returns
     -------
@@ -144,11 +157,16 @@ def multiscale_fits(points: np.ndarray, reference: np.ndarray, *, noise: float, 
     """
     from scipy.sparse import csr_matrix
 
-    steps = int(steps)
+    steps, context = int(steps), int(context)
     if steps < 1:
         raise ValueError(f"steps must be at least 1; got {steps}")
+    if not 0 <= context <= AGG_K:
+        raise ValueError(f"context must be between 0 and {AGG_K}; got {context}")
     n = len(points)
     at = np.arange(n) if at is None else np.asarray(at, dtype=np.int64)
+    wanted = at
+    if context:  # the neighbours' normals are needed: describe every point, keep the wanted rows at the end
+        at = np.arange(n)
     tree = cKDTree(points) if tree is None else tree
     ks = [min(k, n) for k in BALL_KS]
     kg = min(AGG_K, n)
@@ -164,7 +182,7 @@ def multiscale_fits(points: np.ndarray, reference: np.ndarray, *, noise: float, 
 
     s_n = len(ks) + steps
     nrm = np.empty((len(at), s_n, 3))
-    feats = np.empty((len(at), n_features(s_n)), np.float32)
+    feats = np.empty((len(at), n_features(s_n, context)), np.float32)
     per = feats[:, : s_n * FEATURES_PER_SCALE].reshape(len(at), s_n, FEATURES_PER_SCALE)  # a view
     tr = np.empty((len(at), s_n))
     size = np.log(np.asarray([k / ks[0] for k in ks] + [2.0 + s for s in range(steps)]))
@@ -198,11 +216,28 @@ def multiscale_fits(points: np.ndarray, reference: np.ndarray, *, noise: float, 
     for step in range(steps):
         cur = a @ cur
         describe(len(ks) + step, cur[at])
-    cur = a = graph = raw = None  # free before the features are finished
+    cur = a = raw = None  # free before the features are finished
+    if not context:
+        graph = None
     per[..., 4] = 0.5 * np.log(tr / tr[:, :1])
-    feats[:, s_n * FEATURES_PER_SCALE: -1] = np.einsum("bsi,bsi->bs", nrm[:, 1:], nrm[:, :-1])
-    feats[:, -1] = math.log(max(float(noise), 1e-6))
-    return nrm, feats
+    g0 = s_n * FEATURES_PER_SCALE + s_n - 1  # the global feature's column; the agreements before it
+    feats[:, s_n * FEATURES_PER_SCALE: g0] = np.einsum("bsi,bsi->bs", nrm[:, 1:], nrm[:, :-1])
+    feats[:, g0] = math.log(max(float(noise), 1e-6))
+    if not context:
+        return nrm, feats
+    k = min(context, n)
+    near = adjacency(k)
+    graph = None
+    ctx = feats[:, g0 + 1:].reshape(n, s_n, CONTEXT_FEATURES)  # a view
+    for j in range(s_n):
+        mean = (near @ nrm[:, j]) / k  # (N, 3): the fit's normals over the neighbours (all on one side)
+        length = np.linalg.norm(mean, axis=1)
+        cos = np.einsum("bi,bi->b", nrm[:, j], mean) / np.maximum(length, 1e-12)
+        ctx[:, j, 0] = np.log(np.maximum(1.0 - length, 1e-7))  # logs: the informative part is near 1
+        ctx[:, j, 1] = np.log(np.maximum(1.0 - cos, 1e-7))
+    if len(wanted) == n and np.array_equal(wanted, at):
+        return nrm, feats
+    return nrm[wanted], feats[wanted]
 
 
 class ScaleSelector(nn.Module):
@@ -213,23 +248,37 @@ class ScaleSelector(nn.Module):
     ----------
     n_scales : int
     hidden : int, default 128
+    context : int, default 0
+        Neighbours of the agreement features (:func:`multiscale_fits`' ``context``); ``0``: none.
+    members : int, default 1
+        MLPs whose weights are averaged (an ensemble; :func:`ensemble`). With
+        one, ``mlp`` is that MLP; with more, a list of them.
 
     The features are standardised with the buffers ``feature_mean`` and
     ``feature_std`` (set from the training data, stored with the weights).
     """
 
-    def __init__(self, n_scales: int, hidden: int = 128):
+    def __init__(self, n_scales: int, hidden: int = 128, context: int = 0, members: int = 1):
         super().__init__()
-        self.n_scales = int(n_scales)
-        f = n_features(n_scales)
+        if int(members) < 1:
+            raise ValueError(f"members must be at least 1; got {members}")
+        self.n_scales, self.hidden, self.context, self.members = int(n_scales), int(hidden), int(context), int(members)
+        f = n_features(n_scales, self.context)
         self.register_buffer("feature_mean", torch.zeros(f))
         self.register_buffer("feature_std", torch.ones(f))
-        self.mlp = nn.Sequential(nn.Linear(f, hidden), nn.ReLU(), nn.Linear(hidden, hidden), nn.ReLU(),
+
+        def mlp():
+            return nn.Sequential(nn.Linear(f, hidden), nn.ReLU(), nn.Linear(hidden, hidden), nn.ReLU(),
                                  nn.Linear(hidden, n_scales + 1))
+        self.mlp = mlp() if self.members == 1 else nn.ModuleList([mlp() for _ in range(self.members)])
 
     def weights(self, features: torch.Tensor) -> torch.Tensor:
-        """``(B, F)`` features -> ``(B, S + 1)`` weights summing to 1 (the last one: the reference normal's)."""
-        return torch.softmax(self.mlp((features - self.feature_mean) / self.feature_std), dim=-1)
+        """``(B, F)`` features -> ``(B, S + 1)`` weights summing to 1 (the last one: the reference normal's;
+        with several members, the mean of theirs)."""
+        x = (features - self.feature_mean) / self.feature_std
+        if self.members == 1:
+            return torch.softmax(self.mlp(x), dim=-1)
+        return torch.stack([torch.softmax(m(x), dim=-1) for m in self.mlp]).mean(dim=0)
 
     def forward(self, normals: torch.Tensor, features: torch.Tensor, reference: torch.Tensor) -> torch.Tensor:
         """``(B, S, 3)`` fit normals on the reference's side, ``(B, F)`` features and the ``(B, 3)`` reference
@@ -237,6 +286,36 @@ class ScaleSelector(nn.Module):
         cand = torch.cat([normals, reference[:, None, :]], dim=1)
         n = (self.weights(features)[..., None] * cand).sum(dim=1)
         return n / n.norm(dim=-1, keepdim=True).clamp_min(1e-12)
+
+
+def ensemble(selectors) -> ScaleSelector:
+    """One :class:`ScaleSelector` averaging the weights of single-member ``selectors`` trained on the same
+    features (the same fits, context and standardisation; each may have its own seed).
+
+    Parameters
+    ----------
+    selectors : sequence of ScaleSelector
+        At least one, each with ``members == 1``, of equal sizes and equal ``feature_mean`` / ``feature_std``.
+    """
+    sels = list(selectors)
+    if not sels or any(s.members != 1 for s in sels):
+        raise ValueError(f"ensemble needs one or more single-member selectors; got members "
+                         f"{[s.members for s in sels]}")
+    first = sels[0]
+    for s in sels[1:]:
+        if (s.n_scales, s.context, s.hidden) != (first.n_scales, first.context, first.hidden) or not (
+                torch.equal(s.feature_mean, first.feature_mean) and torch.equal(s.feature_std, first.feature_std)):
+            raise ValueError("ensemble members must share the fits, the context, the size and the feature "
+                             "standardisation (train them on the same data)")
+    out = ScaleSelector(first.n_scales, first.hidden, first.context, members=len(sels))
+    with torch.no_grad():
+        out.feature_mean.copy_(first.feature_mean)
+        out.feature_std.copy_(first.feature_std)
+        if len(sels) == 1:
+            out.mlp.load_state_dict(first.mlp.state_dict())
+        for m, s in zip(out.mlp if len(sels) > 1 else [], sels):
+            m.load_state_dict(s.mlp.state_dict())
+    return out.eval()
 
 
 def select_scales(points: np.ndarray, init: np.ndarray, selector: ScaleSelector, *, seed: int = 0,
@@ -260,7 +339,8 @@ def select_scales(points: np.ndarray, init: np.ndarray, selector: ScaleSelector,
     from ..initializer import noise_statistic
 
     noise = noise_statistic(np.unique(points, axis=0), seed=seed)
-    normals, feats = multiscale_fits(points, init, noise=noise, tree=tree, steps=selector.n_scales - len(BALL_KS))
+    normals, feats = multiscale_fits(points, init, noise=noise, tree=tree, steps=selector.n_scales - len(BALL_KS),
+                                    context=selector.context)
     out = np.empty_like(init)
     dtype = next(selector.parameters()).dtype
     device = next(selector.parameters()).device
@@ -276,14 +356,15 @@ def select_scales(points: np.ndarray, init: np.ndarray, selector: ScaleSelector,
 
 def fit_selector(normals: np.ndarray, features: np.ndarray, reference: np.ndarray, target: np.ndarray, *,
                  hidden: int = 128, steps: int = 8000, batch_size: int = 2048, lr: float = 1e-3,
-                 weight_decay: float = 1e-4, seed: int = 0, progress: bool = True) -> ScaleSelector:
-    """Train a :class:`ScaleSelector` on sampled queries (unoriented loss ``1 - |n . t|``).
+                 weight_decay: float = 1e-4, seed: int = 0, context: int = 0, loss: str = "cosine",
+                 progress: bool = True) -> ScaleSelector:
+    """Train a :class:`ScaleSelector` on sampled queries (unoriented loss).
 
     Parameters
     ----------
     normals : ndarray, shape (Q, S, 3)
         Fit normals of :func:`multiscale_fits`.
-    features : ndarray, shape (Q, n_features(S)), float32
+    features : ndarray, shape (Q, n_features(S, context)), float32
     reference : ndarray, shape (Q, 3)
         The initial normals the fits were turned to.
     target : ndarray, shape (Q, 3)
@@ -292,18 +373,29 @@ def fit_selector(normals: np.ndarray, features: np.ndarray, reference: np.ndarra
         Size and AdamW schedule (cosine decay over ``steps``).
     seed : int, default 0
         Seeds the initialisation and the batches: the same seed gives the same selector.
+    context : int, default 0
+        The features' ``context`` (:func:`multiscale_fits`).
+    loss : {"cosine", "angle"}, default "cosine"
+        ``1 - |n . t|`` (about half the squared angle for small angles, flat for
+        large ones) or the squared unoriented angle in radians (what an RMSE of
+        angles measures).
     progress : bool, default True
         A tqdm bar.
     """
     from tqdm import tqdm
 
+    if loss not in ("cosine", "angle"):
+        raise ValueError(f"loss must be 'cosine' or 'angle'; got {loss!r}")
     if not (len(normals) == len(features) == len(reference) == len(target)) or len(normals) == 0:
         raise ValueError(f"normals, features, reference and target need the same positive length; got "
                          f"{len(normals)}, {len(features)}, {len(reference)}, {len(target)}")
     gen = torch.Generator().manual_seed(int(seed))
     torch.manual_seed(int(seed))
     n, f, r, t = (torch.as_tensor(np.asarray(a), dtype=torch.float32) for a in (normals, features, reference, target))
-    sel = ScaleSelector(n.shape[1], hidden)
+    sel = ScaleSelector(n.shape[1], hidden, context)
+    if f.shape[1] != n_features(n.shape[1], context):
+        raise ValueError(f"features have {f.shape[1]} columns; {n.shape[1]} fits with context {context} need "
+                         f"{n_features(n.shape[1], context)}")
     with torch.no_grad():
         sel.feature_mean.copy_(f.mean(0))
         sel.feature_std.copy_(f.std(0).clamp_min(1e-6))
@@ -312,9 +404,10 @@ def fit_selector(normals: np.ndarray, features: np.ndarray, reference: np.ndarra
     sel.train()
     for _ in tqdm(range(int(steps)), desc="scale selector", disable=not progress):
         i = torch.randint(0, len(n), (int(batch_size),), generator=gen)
-        loss = (1.0 - (sel(n[i], f[i], r[i]) * t[i]).sum(-1).abs()).mean()
+        cos = (sel(n[i], f[i], r[i]) * t[i]).sum(-1).abs()
+        value = ((1.0 - cos) if loss == "cosine" else torch.acos(cos.clamp(max=1.0 - 1e-6)) ** 2).mean()
         opt.zero_grad()
-        loss.backward()
+        value.backward()
         opt.step()
         sched.step()
     return sel.eval()
