@@ -1,4 +1,4 @@
-"""BENCHMARKS.md section 4e (and 4h): train the per-point scale selector and attach it to a model (train split only).
+"""BENCHMARKS.md section 4e (and 4h, 4i): train the per-point scale selector, attach it to a model (train split only)
 
     python scripts/train_scale_selector.py --model shipped --out ocmg_o3d/weights/ocmg_cpu.safetensors \\
         --seeds 0,1 --cache runs/cache --fits-cache runs/fits --queries 8000 --steps 32000 --batch-size 4096
@@ -16,7 +16,10 @@ selector inside (config ``scale_hidden``, and ``scale_steps`` from
 ``--agg-steps``, ``scale_context`` from ``--context``), its ``.json`` and ``.sha256``. With ``--fits-cache`` each
 cloud's fits are kept in that folder, so later runs with other sizes or
 schedules skip computing them (the fits, not the training, take most of the
-time).
+time). ``--context`` adds the fits' neighbour-agreement features, ``--loss``
+picks the loss, ``--members`` trains an ensemble one member after the other,
+and ``--ensemble-of`` averages members trained by earlier runs (the shipped
+selector: three such files, section 4i).
 """
 from __future__ import annotations
 
