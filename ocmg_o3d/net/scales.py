@@ -311,9 +311,7 @@ def ensemble(selectors) -> ScaleSelector:
     with torch.no_grad():
         out.feature_mean.copy_(first.feature_mean)
         out.feature_std.copy_(first.feature_std)
-        if len(sels) == 1:
-            out.mlp.load_state_dict(first.mlp.state_dict())
-        for m, s in zip(out.mlp if len(sels) > 1 else [], sels):
+        for m, s in zip([out.mlp] if len(sels) == 1 else out.mlp, sels):
             m.load_state_dict(s.mlp.state_dict())
     return out.eval()
 
@@ -392,10 +390,10 @@ def fit_selector(normals: np.ndarray, features: np.ndarray, reference: np.ndarra
     gen = torch.Generator().manual_seed(int(seed))
     torch.manual_seed(int(seed))
     n, f, r, t = (torch.as_tensor(np.asarray(a), dtype=torch.float32) for a in (normals, features, reference, target))
-    sel = ScaleSelector(n.shape[1], hidden, context)
     if f.shape[1] != n_features(n.shape[1], context):
         raise ValueError(f"features have {f.shape[1]} columns; {n.shape[1]} fits with context {context} need "
                          f"{n_features(n.shape[1], context)}")
+    sel = ScaleSelector(n.shape[1], hidden, context)
     with torch.no_grad():
         sel.feature_mean.copy_(f.mean(0))
         sel.feature_std.copy_(f.std(0).clamp_min(1e-6))
