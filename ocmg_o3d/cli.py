@@ -381,7 +381,8 @@ def _parser() -> argparse.ArgumentParser:
     def poisson_option(sp):
         sp.add_argument("--poisson-signs", action=argparse.BooleanOptionalAction, default=True,
                         help="check the initialiser's signs against a Poisson surface (closed, low-noise clouds; "
-                             "on 2 cores per 100K points 1.3-3 s, 6.5-11 s where it iterates; default: on)")
+                             "on 2 cores per 100K points 1.3-3 s, 6.5-11 s where it iterates), and for refine "
+                             "the refined signs on closed noisier clouds (about 1 s; default: on)")
 
     def scan_options(sp):
         sp.add_argument("--viewpoint", default=None,

@@ -141,6 +141,14 @@ class InitInfo:
     poisson_points: int = 0
 
 
+def refined_check_due(info: InitInfo) -> bool:
+    """Whether the refiner checks its output's signs against a Poisson surface (:mod:`ocmg_o3d.poisson_check`):
+    where the initialiser's own check is gated off by noise, on a cloud whose components all enclose a volume
+    and point outward (no sensor, no open part), of at least ``_POISSON_MIN_POINTS`` distinct points."""
+    return (info.orientation == "outward" and info.open_points == 0 and info.n_unique >= _POISSON_MIN_POINTS
+            and bool(info.noise_statistic > _POISSON_MAX_NOISE))
+
+
 def noise_statistic(points: np.ndarray, *, seed: int = 0, n_queries: int = 2000,
                     k: int = _STAT_K) -> float:
     """Median relative thickness of small neighbourhoods.

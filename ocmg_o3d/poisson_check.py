@@ -19,6 +19,11 @@ every surface it fits), so the initialiser applies it only to clouds whose
 components all enclose a volume, and only at low noise (where the subsample
 still resolves thin walls).
 
+At medium and high noise the refiner checks its own output instead
+(:func:`refined_signs`): the initialiser's check is gated off there, and the
+refined directions make a better surface than the initial ones. That check
+uses a coarser octree and one iteration, and no sign repair follows it.
+
 Most clouds have nothing to fix: when the first surface, the one the given
 normals make, agrees with every sample point, the iterations are skipped and
 the check costs one Poisson solve (BENCHMARKS.md section 4g).
@@ -28,7 +33,7 @@ from __future__ import annotations
 
 import numpy as np
 
-__all__ = ["poisson_votes", "poisson_signs", "face_normals_at_points", "poisson_mesh", "surface_step",
+__all__ = ["poisson_votes", "poisson_signs", "refined_signs", "face_normals_at_points", "poisson_mesh", "surface_step",
            "converged_step", "unit_frame"]
 
 #: subsample the Poisson iterations run on, their octree depth and number, and the vote below which a
@@ -37,6 +42,11 @@ N_SAMPLE = 20_000
 DEPTH = 8
 MAX_ITER = 4
 MIN_VOTE = 0.3
+#: the refiner's check of its own output on noisy closed clouds (where the initialiser's check is gated off):
+#: a coarser surface, one iteration, no sign repair after it (on the train split's 56 med / high clouds: mean
+#: oriented RMSE 26.73 -> 25.91, none worse than the refiner alone by more than 0.17 deg; BENCHMARKS.md 4j)
+REFINED_DEPTH = 6
+REFINED_MAX_ITER = 1
 
 
 def poisson_mesh(points: np.ndarray, normals: np.ndarray, *, depth: int, point_weight: float = 2.0,
@@ -204,3 +214,33 @@ def poisson_signs(points: np.ndarray, normals: np.ndarray, *, min_vote: float = 
     ndarray, shape (N,), float64
     """
     return np.where(poisson_votes(points, normals, min_vote=min_vote, **kw) < -float(min_vote), -1.0, 1.0)
+
+
+def refined_signs(points: np.ndarray, normals: np.ndarray, *, seed: int = 0,
+                  tree=None) -> tuple[np.ndarray, np.ndarray]:
+    """Signs of refined normals on a noisy closed cloud, checked against a coarse Poisson surface.
+
+    :func:`poisson_votes` at :data:`REFINED_DEPTH` with :data:`REFINED_MAX_ITER` iteration on a seeded
+    :data:`N_SAMPLE`-point sample, in the points' unit frame (:func:`unit_frame`); no sign repair follows
+    (at med / high noise the repair's neighbour pairs no longer tell along-surface from across).
+
+    Parameters
+    ----------
+    points : ndarray, shape (N, 3), float64
+    normals : ndarray, shape (N, 3), float64
+        Unit normals, oriented.
+    seed : int, default 0
+        Seeds the sample.
+    tree : scipy.spatial.cKDTree, optional
+        Over ``unit_frame(points)[0]``, if already built.
+
+    Returns
+    -------
+    signs : ndarray, shape (N,), float64
+        +1 / -1: -1 where the vote is below ``-MIN_VOTE``.
+    votes : ndarray, shape (N,), float64
+        The votes (cosines in [-1, 1], 0 where no face chose the point).
+    """
+    q = unit_frame(points)[0]
+    votes = poisson_votes(q, normals, depth=REFINED_DEPTH, max_iter=REFINED_MAX_ITER, seed=seed, tree=tree)
+    return np.where(votes < -MIN_VOTE, -1.0, 1.0), votes

@@ -221,7 +221,12 @@ def refine_normals_array(points, *, viewpoint=None, init=None, model=None, mode:
     poisson_signs : bool, default True
         With the built-in initialiser (``init=None``), check its signs
         against a Poisson surface first (closed, low-noise clouds only; see
-        :func:`ocmg_o3d.estimate_initial_normals`). Ignored with ``init``.
+        :func:`ocmg_o3d.estimate_initial_normals`); on closed clouds too
+        noisy for that check (and without a sensor), check the refined
+        normals' signs instead, against a coarser surface
+        (:func:`ocmg_o3d.poisson_check.refined_signs`; a reversed point's
+        confidence is then at most its vote's magnitude). Ignored with
+        ``init``.
     progress : bool, default False
         Show a tqdm bar.
 
@@ -364,10 +369,14 @@ def _refine_cloud(pts, init, net, mode, batch_size, seed, flip_margin, progress,
             res[-1][iso] = 0.0
         return res
     guess = None
+    check = False  # the Poisson check of the refined signs (noisy closed clouds, built-in initialiser)
     if init is None:
+        from .initializer import refined_check_due
+
         oriented = _initial_normals(pts, seed=seed, rays=rays, drop_isolated=False, origin_rule=origin_rule,
                                     poisson_signs=poisson_signs)
         init, rays, guess = oriented.normals, oriented.rays, oriented.guess
+        check = poisson_signs and rays is None and refined_check_due(oriented.info)
     cfg = net.config
     cloud = prepared_cloud(pts, init)
     if getattr(net, "scale_selector", None) is not None:  # per-point scale choice first (same signs)
@@ -482,6 +491,14 @@ def _refine_cloud(pts, init, net, mode, batch_size, seed, flip_margin, progress,
     sign = np.where(vote < -flip_margin, -1.0, 1.0)
     normals = acc / norm[:, None] * sign[:, None]
     conf = np.clip(np.abs(vote), 0.0, 1.0) if confidence else None
+    if check:
+        from .poisson_check import refined_signs
+
+        signs, votes = refined_signs(pts, normals, seed=seed)
+        normals *= signs[:, None]
+        if conf is not None:  # a sign the surface reversed is as sure as the less sure of the two
+            rev = signs < 0
+            conf[rev] = np.minimum(conf[rev], np.abs(votes[rev]))
     return _apply_sensor(normals, conf, rays, guess)
 
 

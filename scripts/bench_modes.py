@@ -3,8 +3,9 @@
 Runs Open3D PCA+MST baselines, the initialiser and ``ocmg`` in each mode on
 the same protocol clouds, one after the other in this process (torch uses
 all cores), and writes a table and a seconds-vs-oriented-RMSE plot. The
-``ocmg`` rows reuse the ``init`` row's normals and are charged its time, so
-their seconds are end to end (initialiser included).
+``ocmg`` rows run the whole default path (initialiser included, and the check
+of the refined signs on noisy closed clouds), so their seconds are end to end;
+an ``ocmg@X`` row reuses ``X``'s normals and is charged its time.
 
     python scripts/bench_modes.py --names fertility,mechpart,spot --variants med,gradient \\
         --estimators o3d-k96,o3d-k30,init,ocmg,ocmg-balanced --out benchmarks/modes

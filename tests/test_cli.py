@@ -123,6 +123,21 @@ def test_bench_ocmg_rows_reuse_their_start(tmp_path):
     assert "Ratios to the baseline" in md and "`ocmg@o3d-k30` vs its start `o3d-k30`" in md
 
 
+def test_bench_plain_ocmg_runs_the_default_path_beside_init(monkeypatch):
+    # plain ocmg is refine_normals_array's default (its own initialiser, then the refined-sign check on a noisy
+    # closed cloud), not init's row refined: refining given normals skips that check
+    from ocmg_o3d import poisson_check
+    from ocmg_o3d.eval import bench
+
+    calls = []
+    real = poisson_check.refined_signs
+    monkeypatch.setattr(poisson_check, "refined_signs", lambda *a, **kw: calls.append(1) or real(*a, **kw))
+    rows, _ = bench._run_shape("sphere_analytic", ["init", "ocmg"], ["high"], 6000, 0)
+    assert [r["estimator"] for r in rows] == ["init", "ocmg"]
+    assert calls, "the ocmg row beside init did not run the refined-sign check (it refined init's rows instead)"
+
+
+
 def test_meshlab_estimator_orients_a_sphere():
     """The MeshLab normal source (for the refine-other-methods table) gives consistent normals on a sphere."""
     from ocmg_o3d.eval.bench import get_estimator

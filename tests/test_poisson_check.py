@@ -122,3 +122,39 @@ def test_refine_runs_the_check_by_default_and_passes_the_option(monkeypatch):
     assert not calls, "refine_normals_array(poisson_signs=False) ran the check"
     refine_normals_array(p, init=truth, poisson_signs=True, return_confidence=False)
     assert not calls, "with init given there is no initialiser to check"
+
+
+def test_refined_check_turns_back_a_reversed_cap_on_a_noisy_sphere():
+    # the refiner's check of its own output (coarse surface, one iteration): on high-noise points with a
+    # reversed cap, it turns points of the cap back and keeps every correct one
+    s = next(protocol.make_variants("sphere_analytic", ("high",), n_points=20_000, seed=0))
+    truth = s.normals
+    cap = s.points[:, 2] > 0.6 * np.abs(s.points[:, 2]).max()
+    given = np.where(cap[:, None], -truth, truth)
+    signs, votes = poisson_check.refined_signs(s.points, given, seed=0)
+    assert signs.shape == votes.shape == (len(given),) and np.isfinite(votes).all()
+    back, kept = (signs[cap] == -1).mean(), (signs[~cap] == 1).mean()
+    assert kept == 1.0, f"{100 * (1 - kept):.3f} % of the correct points reversed (need 0)"
+    assert back > 0.2, f"only {100 * back:.1f} % of the reversed cap turned back (need > 20 %)"
+    again, _ = poisson_check.refined_signs(s.points, given, seed=0)
+    assert np.array_equal(signs, again), "same seed, different signs"
+
+
+@pytest.mark.parametrize("case,expect_call", [("high", True), ("clean", False), ("high, init given", False),
+                                               ("high, poisson_signs=False", False), ("high, viewpoint", False)])
+def test_refine_checks_its_own_signs_on_noisy_closed_clouds_only(monkeypatch, case, expect_call):
+    from ocmg_o3d import refine_normals_array
+
+    calls = []
+    real = poisson_check.refined_signs
+    monkeypatch.setattr(poisson_check, "refined_signs", lambda *a, **kw: calls.append(1) or real(*a, **kw))
+    s = next(protocol.make_variants("sphere_analytic", (case.split(",")[0],), n_points=6000, seed=0))
+    kw = {"init": s.normals} if "init" in case else {}
+    kw.update(poisson_signs=False) if "poisson_signs" in case else None
+    kw.update(viewpoint=np.array([0.0, 0.0, 10.0])) if "viewpoint" in case else None
+    n, conf = refine_normals_array(s.points, **kw)
+    assert bool(calls) == expect_call, f"{case}: the refined-sign check {'did not run' if expect_call else 'ran'}"
+    assert np.isfinite(n).all() and ((conf >= 0) & (conf <= 1)).all()
+    if "viewpoint" not in case:  # a sphere's normals all point out (what a sensor sees of it faces the sensor)
+        out = (np.einsum("ij,ij->i", n, s.normals) > 0).mean()
+        assert out > 0.99, f"{case}: only {100 * out:.2f} % of the normals point outward (need > 99 %)"

@@ -166,7 +166,9 @@ def _run_shape(shape, estimators: Sequence[str], variants: Sequence[str], n_poin
     for sample in protocol.make_variants(shape, variants, n_points=n_points, seed=seed):
         done = {}  # estimator -> (normals, seconds) of this cloud
         for est in ests:
-            src = _ocmg_source(est.name)
+            # only an explicit start (ocmg@X) is reused: plain ocmg starts from the built-in initialiser inside
+            # refine_normals_array, which then also checks the refined signs (given normals skip that check)
+            src = _ocmg_source(est.name) if "@" in est.name else None
             if src in done:
                 # ocmg refining an estimator already run on this cloud: reuse its (deterministic) output
                 # and charge its time, so the row is timed end to end without computing it twice
