@@ -35,9 +35,10 @@ def _demo(a) -> int:
         t0 = time.perf_counter()
         init = initial_normals(pcd, seed=a.seed)
         t1 = time.perf_counter()
-        res = refine_normals(pcd, init=np.asarray(init.normals), mode=a.mode, seed=a.seed)
+        # the default path, as a user calls it: its own initialiser, then the network and its sign checks
+        res = refine_normals(pcd, mode=a.mode, seed=a.seed)
         t2 = time.perf_counter()
-        for label, cloud, dt in (("initialiser", init, t1 - t0), ("ocmg_o3d", res, t2 - t0)):
+        for label, cloud, dt in (("initialiser", init, t1 - t0), ("ocmg_o3d", res, t2 - t1)):
             n = np.asarray(cloud.normals)
             sc = metrics.score(n, s, subset=False)
             wrong = 100 * (metrics.angle_errors(n, s.normals, oriented=True) > 90).mean()
