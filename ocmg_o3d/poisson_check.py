@@ -216,8 +216,7 @@ def poisson_signs(points: np.ndarray, normals: np.ndarray, *, min_vote: float = 
     return np.where(poisson_votes(points, normals, min_vote=min_vote, **kw) < -float(min_vote), -1.0, 1.0)
 
 
-def refined_signs(points: np.ndarray, normals: np.ndarray, *, seed: int = 0,
-                  tree=None) -> tuple[np.ndarray, np.ndarray]:
+def refined_signs(points: np.ndarray, normals: np.ndarray, *, seed: int = 0) -> tuple[np.ndarray, np.ndarray]:
     """Signs of refined normals on a noisy closed cloud, checked against a coarse Poisson surface.
 
     :func:`poisson_votes` at :data:`REFINED_DEPTH` with :data:`REFINED_MAX_ITER` iteration on a seeded
@@ -231,8 +230,6 @@ def refined_signs(points: np.ndarray, normals: np.ndarray, *, seed: int = 0,
         Unit normals, oriented.
     seed : int, default 0
         Seeds the sample.
-    tree : scipy.spatial.cKDTree, optional
-        Over ``unit_frame(points)[0]``, if already built.
 
     Returns
     -------
@@ -242,5 +239,5 @@ def refined_signs(points: np.ndarray, normals: np.ndarray, *, seed: int = 0,
         The votes (cosines in [-1, 1], 0 where no face chose the point).
     """
     q = unit_frame(points)[0]
-    votes = poisson_votes(q, normals, depth=REFINED_DEPTH, max_iter=REFINED_MAX_ITER, seed=seed, tree=tree)
+    votes = poisson_votes(q, normals, depth=REFINED_DEPTH, max_iter=REFINED_MAX_ITER, seed=seed)
     return np.where(votes < -MIN_VOTE, -1.0, 1.0), votes

@@ -376,7 +376,7 @@ def _refine_cloud(pts, init, net, mode, batch_size, seed, flip_margin, progress,
         oriented = _initial_normals(pts, seed=seed, rays=rays, drop_isolated=False, origin_rule=origin_rule,
                                     poisson_signs=poisson_signs)
         init, rays, guess = oriented.normals, oriented.rays, oriented.guess
-        check = poisson_signs and rays is None and refined_check_due(oriented.info)
+        check = poisson_signs and refined_check_due(oriented.info)  # never with a sensor: not "outward"
     cfg = net.config
     cloud = prepared_cloud(pts, init)
     if getattr(net, "scale_selector", None) is not None:  # per-point scale choice first (same signs)

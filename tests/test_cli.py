@@ -137,7 +137,6 @@ def test_bench_plain_ocmg_runs_the_default_path_beside_init(monkeypatch):
     assert calls, "the ocmg row beside init did not run the refined-sign check (it refined init's rows instead)"
 
 
-
 def test_meshlab_estimator_orients_a_sphere():
     """The MeshLab normal source (for the refine-other-methods table) gives consistent normals on a sphere."""
     from ocmg_o3d.eval.bench import get_estimator

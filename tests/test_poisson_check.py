@@ -149,9 +149,13 @@ def test_refine_checks_its_own_signs_on_noisy_closed_clouds_only(monkeypatch, ca
     real = poisson_check.refined_signs
     monkeypatch.setattr(poisson_check, "refined_signs", lambda *a, **kw: calls.append(1) or real(*a, **kw))
     s = next(protocol.make_variants("sphere_analytic", (case.split(",")[0],), n_points=6000, seed=0))
-    kw = {"init": s.normals} if "init" in case else {}
-    kw.update(poisson_signs=False) if "poisson_signs" in case else None
-    kw.update(viewpoint=np.array([0.0, 0.0, 10.0])) if "viewpoint" in case else None
+    kw = {}
+    if "init" in case:
+        kw["init"] = s.normals
+    if "poisson_signs" in case:
+        kw["poisson_signs"] = False
+    if "viewpoint" in case:
+        kw["viewpoint"] = np.array([0.0, 0.0, 10.0])
     n, conf = refine_normals_array(s.points, **kw)
     assert bool(calls) == expect_call, f"{case}: the refined-sign check {'did not run' if expect_call else 'ran'}"
     assert np.isfinite(n).all() and ((conf >= 0) & (conf <= 1)).all()
