@@ -41,7 +41,9 @@ Pipeline, all in float64 on a recentred, unit-diagonal copy of the points:
 
 from __future__ import annotations
 
+import threading
 import warnings
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, replace
 
 import numpy as np
@@ -57,6 +59,9 @@ __all__ = ["InitInfo", "noise_statistic", "choose_k", "repair_signs", "isolated_
 
 #: Points per component below which Open3D's MST is not used (own MST instead).
 _MIN_O3D_COMPONENT = 64
+#: from this many distinct points on, the fine PCA runs beside the MST (:func:`_pca_o3d_released`; on a
+#: 100K-point cloud the pair took 6.7 s instead of 7.8 s in sequence); below it the thread is not worth starting
+_OVERLAP_MIN_POINTS = 20_000
 _STAT_K = 24
 #: orientation runs on smoother "guide" normals (PCA k=112), MST graph k=10, as the
 #: authors' setting; on 54 clouds of 10 train shapes its mean oriented RMSE
@@ -366,6 +371,24 @@ def _pca_o3d(points: np.ndarray, k: int) -> np.ndarray:
     return n / length[:, None]
 
 
+def _pca_o3d_released(points: np.ndarray, k: int, started=None) -> np.ndarray:
+    """:func:`_pca_o3d` through Open3D's tensor API, which releases the GIL while it runs (the legacy call
+    holds it): run in a thread, it overlaps the MST (which holds the GIL and, in Qhull's Delaunay, one core).
+    The same neighbours and plane fits: on 100K-point clouds its normals are within 3e-6 deg of
+    :func:`_pca_o3d`'s. ``started`` (a ``threading.Event``) is set just before the call."""
+    import open3d as o3d
+
+    pc = o3d.t.geometry.PointCloud(o3d.core.Tensor(np.ascontiguousarray(points, dtype=np.float64)))
+    if started is not None:
+        started.set()
+    pc.estimate_normals(max_nn=int(k))
+    n = pc.point.normals.numpy().astype(np.float64, copy=True)
+    length = np.linalg.norm(n, axis=1)
+    if n.shape != points.shape or not np.isfinite(n).all() or (length < 0.5).any():
+        raise RuntimeError("Open3D's estimate_normals returned invalid normals")
+    return n / length[:, None]
+
+
 def estimate_initial_normals(points, *, viewpoint=None, k: int | None = None, k_mst: int | None = None,
                              k_orient: int | None = None, sign_repair: bool = True, poisson_signs: bool = True,
                              seed: int = 0, return_info: bool = False):
@@ -572,7 +595,9 @@ def _initial_normals(pts: np.ndarray, *, k: int | None = None, k_mst: int | None
     # the default guide size is capped like k (a fifth of a small cloud); an explicit one is kept
     k_orient = int(min(k_orient, n) if k_orient is not None else min(_K_ORIENT, max(k, n // 5)))
     k_mst = int(min(k_mst if k_mst is not None else _K_MST, n - 1))
-    normals = _pca_o3d(uq, max(k, 3))
+    # with an MST to run and a guide of its own size, the fine PCA runs in a thread beside the MST
+    overlap = rays is None and k_orient != k and n >= _OVERLAP_MIN_POINTS
+    normals = None if overlap else _pca_o3d(uq, max(k, 3))
 
     kg = min(_GRAPH_K, n - 1)
     rows, cols = np.repeat(np.arange(n), kg), nbrs[:, 1:kg + 1].ravel()
@@ -582,11 +607,17 @@ def _initial_normals(pts: np.ndarray, *, k: int | None = None, k_mst: int | None
     members = np.split(np.argsort(label, kind="stable"), np.cumsum(np.bincount(label, minlength=n_comp))[:-1])
     small = [sel for sel in members
              if len(sel) >= 3 and 0 < float(np.linalg.norm(np.ptp(uq[sel], axis=0))) < _OWN_FRAME_EXTENT]
-    for sel in small:
+
+    def own_frames(out: np.ndarray, size: int) -> np.ndarray:
         # Open3D's PCA sums x x^T before subtracting the mean: in the cloud's frame, a component far smaller
         # than the cloud loses its covariance to rounding (a 1e-3 sphere beside a 1e3 one: 34 deg off);
         # such components are estimated again in their own frame
-        normals[sel] = _pca_o3d(_own_frame(uq[sel]), max(min(k, len(sel)), 3))
+        for sel in small:
+            out[sel] = _pca_o3d(_own_frame(uq[sel]), max(min(size, len(sel)), 3))
+        return out
+
+    if normals is not None:
+        normals = own_frames(normals, k)
 
     if rays is not None:
         # a sensor saw every point: each normal faces its own sensor (Open3D's towards-camera rule, per point)
@@ -594,23 +625,29 @@ def _initial_normals(pts: np.ndarray, *, k: int | None = None, k_mst: int | None
         info = InitInfo(k, k_mst, stat, n, int(n_comp), 0, 0, orientation="viewpoint")
         return _Oriented(out, info, rays, np.zeros(len(pts), dtype=bool))
 
-    guide = normals.copy() if k_orient == k else _pca_o3d(uq, max(k_orient, 3))
-    for sel in small if k_orient != k else ():
-        guide[sel] = _pca_o3d(_own_frame(uq[sel]), max(min(k_orient, len(sel)), 3))
+    guide = normals.copy() if k_orient == k else own_frames(_pca_o3d(uq, max(k_orient, 3)), k_orient)
     # the k-th neighbour distance as a per-point area proxy for the volume test
     spacing = dist[:, kg]
     area = spacing * spacing
     flipped = 0
     closed = np.zeros(n_comp, dtype=bool)
-    for c, sel in enumerate(members):
-        p, g = uq[sel], guide[sel]
-        g = _orient_o3d(p, g, k_mst, seed + c) if len(sel) >= _MIN_O3D_COMPONENT else _orient_small(p, g)
-        closed[c] = _encloses(g, area[sel])
-        # outward: right for closed components, and the guess for open ones unless a sensor decides below
-        if not _outward(p, g, area[sel]):
-            g = -g
-            flipped += 1
-        guide[sel] = g
+    with ThreadPoolExecutor(1) as pool:
+        fine = None
+        if overlap:
+            started = threading.Event()
+            fine = pool.submit(_pca_o3d_released, uq, max(k, 3), started)
+            started.wait()  # it then releases the GIL within microseconds; a later start only costs time
+        for c, sel in enumerate(members):
+            p, g = uq[sel], guide[sel]
+            g = _orient_o3d(p, g, k_mst, seed + c) if len(sel) >= _MIN_O3D_COMPONENT else _orient_small(p, g)
+            closed[c] = _encloses(g, area[sel])
+            # outward: right for closed components, and the guess for open ones unless a sensor decides below
+            if not _outward(p, g, area[sel]):
+                g = -g
+                flipped += 1
+            guide[sel] = g
+        if fine is not None:
+            normals = own_frames(fine.result(), k)
     # the fine normals take the signs of the oriented (smoother) guide normals
     normals = face(normals, guide)
     repaired = 0

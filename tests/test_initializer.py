@@ -104,6 +104,29 @@ def test_two_separate_spheres_both_outward():
         f"outward fractions {(cos[:8000] > 0).mean():.4f}, {(cos[8000:] > 0).mean():.4f}"
 
 
+def test_fine_pca_beside_the_mst_gives_the_sequential_normals(monkeypatch):
+    # a 1e-3 sphere (estimated again in its own frame) 1e4 away from a 25K-point 1e3 one: the threaded fine
+    # PCA (Open3D's tensor API, above _OVERLAP_MIN_POINTS) must give what the sequential one gives
+    import ocmg_o3d.initializer as init_mod
+
+    rng = np.random.default_rng(0)
+    p1, n1 = sphere_points(25_000, rng, radius=1e3)
+    p2, n2 = sphere_points(3000, rng, radius=1e-3)
+    p = np.concatenate([p1, p2 + [1e4, 0, 0]])
+    calls = []
+    real = init_mod._pca_o3d_released
+    monkeypatch.setattr(init_mod, "_pca_o3d_released", lambda *a, **kw: calls.append(1) or real(*a, **kw))
+    threaded = estimate_initial_normals(p, k=30)
+    assert calls, "the fine PCA did not run beside the MST on 28K points"
+    monkeypatch.setattr(init_mod, "_OVERLAP_MIN_POINTS", 10 ** 9)
+    sequential = estimate_initial_normals(p, k=30)
+    assert len(calls) == 1
+    ang = metrics.angle_errors(threaded, sequential, oriented=True)
+    assert ang.max() < 1e-4, f"threaded fine PCA differs by up to {ang.max():.2e} deg"
+    cos = np.einsum("ij,ij->i", threaded, np.concatenate([n1, n2]))
+    assert (cos[25_000:] > 0.99).mean() > 0.99, f"small sphere: {(cos[25_000:] > 0.99).mean():.3f} within 8 deg"
+
+
 def test_recentring_survey_offset_gives_same_normals():
     p, n = sphere_points(10_000, np.random.default_rng(0))
     base = estimate_initial_normals(p)
