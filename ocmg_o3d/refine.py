@@ -176,7 +176,11 @@ def refine_normals_array(points, *, viewpoint=None, init=None, model=None, mode:
         of 16 points to a wide smooth neighbourhood, on the same side
         (:mod:`ocmg_o3d.net.scales`), then refines that; on clouds (or
         tiles) of fewer than ``ocmg_o3d.net.scales.MIN_POINTS`` (20,000)
-        points it keeps the initial normals as they are.
+        points it keeps the initial normals as they are. The default model
+        also has a second selector, trained with virtual depth scans in the
+        mix (config ``scan_scale_members``); it decides instead at the points
+        whose sensor is known (``viewpoint`` given, or a cloud stored in its
+        sensor's frame).
     mode : {"fast", "balanced", "accurate"}, default "fast"
         For a patch-to-patch model, how many query patches to run:
         ``fast`` spaces queries one kept-neighbourhood apart and drops those
@@ -383,7 +387,10 @@ def _refine_cloud(pts, init, net, mode, batch_size, seed, flip_margin, progress,
         from .net.scales import MIN_POINTS, select_scales
 
         if len(pts) >= MIN_POINTS:
-            cloud.init = init = select_scales(cloud.points, init, net.scale_selector, seed=seed, tree=cloud.tree)
+            # points a sensor saw (a viewpoint, or the origin rule) take the selector trained with scans, if any
+            sensed = None if rays is None else np.abs(rays).sum(axis=1) > 0
+            cloud.init = init = select_scales(cloud.points, init, net.scale_selector, seed=seed, tree=cloud.tree,
+                                              scan_selector=getattr(net, "scan_scale_selector", None), sensed=sensed)
     if cfg.patch_span:
         cloud = with_dilation(cloud, patch_dilation(cloud.points, cfg.n_patch, cfg.patch_span, seed=seed))
     n = len(pts)

@@ -1,4 +1,4 @@
-"""BENCHMARKS.md section 4e (and 4h, 4i): train the per-point scale selector, attach it to a model (train split only)
+"""BENCHMARKS.md section 4e (and 4h, 4i, 4k): train the per-point scale selector and attach it to a model (train split)
 
     python scripts/train_scale_selector.py --model shipped --out ocmg_o3d/weights/ocmg_cpu.safetensors \\
         --seeds 0,1 --cache runs/cache --fits-cache runs/fits --queries 8000 --steps 32000 --batch-size 4096
@@ -19,7 +19,14 @@ schedules skip computing them (the fits, not the training, take most of the
 time). ``--context`` adds the fits' neighbour-agreement features, ``--loss``
 picks the loss, ``--members`` trains an ensemble one member after the other,
 and ``--ensemble-of`` averages members trained by earlier runs (the shipped
-selector: three such files, section 4i).
+selector: three such files, section 4i). ``--scan-views`` / ``--scan-merged`` add
+virtual depth-camera scans of the training meshes to the training fits
+(:func:`ocmg_o3d.net.training.load_scan_clouds`, the initial normals facing
+each point's sensor, 8000 random points per scan), and ``--val-scans`` adds
+three frames and one merged scan of each held-apart mesh (every point) to the
+validation table (section 4k). ``--as-scan-selector`` writes the selector
+into the model's second slot (``scan_scale_selector``), used where a sensor is
+known, and keeps ``--model``'s own.
 """
 from __future__ import annotations
 
@@ -84,6 +91,43 @@ def _samples(names, variants, seeds, queries, cache, eval_subset, progress, fits
     return out
 
 
+def _scan_samples(names, views, merged, queries, cache, eval_all, progress, fits_cache, agg_steps, context,
+                  seed=0):
+    """:func:`_samples` for virtual depth-camera scans of the meshes ``names``
+    (:func:`ocmg_o3d.net.training.load_scan_clouds`: ``views`` single frames and ``merged`` merged scans per mesh,
+    the initial normals facing each point's sensor, the CND-modified targets). Variants ``scan-view`` and
+    ``scan-merged``; ``eval_all``: every point of a scan is a query (validation), else ``queries`` random ones."""
+    from ocmg_o3d.initializer import noise_statistic
+    from ocmg_o3d.net.scales import AGG_STEPS, multiscale_fits
+    from ocmg_o3d.net.training import load_scan_clouds
+
+    out = []
+    clouds = load_scan_clouds("train", views=views, merged=merged, seed=seed, names=names, cache_dir=cache,
+                              progress=progress)
+    for c in clouds:
+        shape, kind = c.name.split("/")
+        variant = kind.rstrip("0123456789")
+        key = None
+        if fits_cache is not None:
+            key = Path(fits_cache) / (f"{shape}_{kind}_s{seed}_{'all' if eval_all else f'q{queries}'}"
+                                      f"{'' if agg_steps == AGG_STEPS else f'_a{agg_steps}'}"
+                                      f"{f'_c{context}' if context else ''}.npz")
+            if key.is_file():
+                z = np.load(key)
+                out.append((shape, variant, z["n"], z["f"], z["init"], z["g"]))
+                continue
+        p = c.points
+        noise = noise_statistic(np.unique(p, axis=0), seed=seed)
+        q = (np.arange(len(p)) if eval_all else
+             np.random.default_rng([seed, 7]).choice(len(p), min(queries, len(p)), replace=False))
+        n, f = multiscale_fits(p, c.init, noise=noise, at=q, steps=agg_steps, context=context, tree=c.tree)
+        out.append((shape, variant, n, f, c.init[q], c.target[q]))
+        if key is not None:
+            key.parent.mkdir(parents=True, exist_ok=True)
+            np.savez(key, n=n, f=f, init=c.init[q], g=c.target[q])
+    return out
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--model", default="shipped", help="shipped, a shipped name or a weights file")
@@ -113,6 +157,14 @@ def main(argv=None) -> int:
     ap.add_argument("--ensemble-of", default=None,
                     help="comma-separated model files of this script (one member each, the same fits and features): "
                          "average their selectors instead of training one")
+    ap.add_argument("--scan-views", type=int, default=0,
+                    help="virtual depth-camera frames per training mesh added to the training fits (and validated)")
+    ap.add_argument("--scan-merged", type=int, default=0, help="merged three-frame scans per training mesh, the same")
+    ap.add_argument("--val-scans", action="store_true",
+                    help="also validate on three frames and one merged scan of each held-apart mesh")
+    ap.add_argument("--as-scan-selector", action="store_true",
+                    help="write the selector as the model's second one, for points whose sensor is known "
+                         "(config scan_scale_members), keeping --model's own selector")
     ap.add_argument("--batch-size", type=int, default=2048)
     ap.add_argument("--lr", type=float, default=1e-3)
     ap.add_argument("--threads", type=int, default=2)
@@ -151,6 +203,9 @@ def main(argv=None) -> int:
     else:
         train = _samples(train_names, variants, seeds, a.queries, a.cache, False, progress, a.fits_cache,
                          a.agg_steps, a.context)
+        if a.scan_views or a.scan_merged:
+            train += _scan_samples(train_names, a.scan_views, a.scan_merged, a.queries, a.cache, False, progress,
+                                   a.fits_cache, a.agg_steps, a.context)
         cat = [np.concatenate([t[i] for t in train]) for i in (2, 3, 4, 5)]
         train = None
         train_queries = int(len(cat[0]))
@@ -158,6 +213,9 @@ def main(argv=None) -> int:
                                      seed=a.seed + i, context=a.context, loss=a.loss, progress=progress)
                         for i in range(a.members)])
     val = _samples(val_names, variants, [0], a.queries, a.cache, True, progress, a.fits_cache, a.agg_steps, a.context)
+    if a.val_scans:  # the held-apart meshes' scans: validated whether or not the selector trained on scans
+        val += _scan_samples(val_names, 3, 1, a.queries, a.cache, True, progress, a.fits_cache, a.agg_steps,
+                             a.context)
     rows = {}
     with torch.inference_mode():
         for shape, variant, n, f, init, g in val:
@@ -165,7 +223,7 @@ def main(argv=None) -> int:
             rows.setdefault(variant, []).append((_rmse_u(init, g), _rmse_u(out, g)))
     table = ["| variant | init | selector | selector / init | per shape (" + ", ".join(val_names) + ") |",
              "|---|---|---|---|---|"]
-    for v in variants:
+    for v in [v for v in variants + ["scan-view", "scan-merged"] if v in rows]:
         r = np.array(rows[v])
         table.append(f"| {v} | {r[:, 0].mean():.3f} | {r[:, 1].mean():.3f} | {r[:, 1].mean() / r[:, 0].mean():.4f} | "
                      + ", ".join(f"{x:.3f}" for x in r[:, 1] / r[:, 0]) + " |")
@@ -176,10 +234,20 @@ def main(argv=None) -> int:
         src = shipped_weights_path(a.model)
     with safe_open(str(src), "pt") as fh:  # keep what the source file records about its network
         kept = json.loads((fh.metadata() or {}).get("extra", "{}"))
-    new = OCMGNet(replace(net.config, scale_hidden=a.hidden, scale_steps=a.agg_steps,
+    slot = "scan_scale_selector" if a.as_scan_selector else "scale_selector"
+    if a.as_scan_selector:  # the model's own selector stays; this one joins it for points with a sensor
+        c = net.config
+        if net.scale_selector is None or (c.scale_hidden, c.scale_steps, c.scale_context) != (
+                a.hidden, a.agg_steps, a.context):
+            raise SystemExit(f"--as-scan-selector: the model's selector (hidden {c.scale_hidden}, steps "
+                             f"{c.scale_steps}, context {c.scale_context}) must have this one's sizes "
+                             f"({a.hidden}, {a.agg_steps}, {a.context})")
+        new = OCMGNet(replace(c, scan_scale_members=sel.members))
+    else:
+        new = OCMGNet(replace(net.config, scale_hidden=a.hidden, scale_steps=a.agg_steps,
                               scale_context=a.context, scale_members=sel.members))
-    state = {k: v for k, v in net.state_dict().items() if not k.startswith("scale_selector.")}
-    state.update({f"scale_selector.{k}": v for k, v in sel.state_dict().items()})
+    state = {k: v for k, v in net.state_dict().items() if not k.startswith(f"{slot}.")}
+    state.update({f"{slot}.{k}": v for k, v in sel.state_dict().items()})
     new.load_state_dict(state, strict=True)
     record = {"command": "python scripts/train_scale_selector.py " + " ".join(sys.argv[1:] if argv is None else argv),
               "train_shapes": train_names, "val_shapes": val_names, "variants": variants, "agg_steps": a.agg_steps,
@@ -188,9 +256,10 @@ def main(argv=None) -> int:
         record["ensemble_of"] = members
     else:
         record.update({"seeds": seeds, "loss": a.loss, "queries_per_cloud": a.queries, "train_queries": train_queries,
-                       "steps": a.steps, "batch_size": a.batch_size, "lr": a.lr, "seed": a.seed})
+                       "steps": a.steps, "batch_size": a.batch_size, "lr": a.lr, "seed": a.seed,
+                       "scan_views": a.scan_views, "scan_merged": a.scan_merged})
     record.update({"minutes": round((time.time() - t0) / 60, 1), "validation": table})
-    extra = {**{k: v for k, v in kept.items() if k != "scale_selector"}, "scale_selector": record}
+    extra = {**{k: v for k, v in kept.items() if k != slot}, slot: record}
     digest = save_weights(new, a.out, extra=extra)
     print(f"wrote {a.out} (sha256 {digest[:12]}...) in {(time.time() - t0) / 60:.1f} min")
     return 0

@@ -20,10 +20,12 @@ def test_shipped_weights_load_strictly_and_hash_matches():
     assert path.stat().st_size < 25e6, f"weights are {path.stat().st_size / 1e6:.1f} MB"
     recorded = path.with_suffix(".sha256").read_text().split()[0]
     assert sha256_of(path) == recorded
-    # the network and its per-point scale selector (three members, with the neighbours' agreement features)
-    shipped = replace(CPU_P2P_RES, scale_hidden=128, scale_context=16, scale_members=3)
+    # the network, its per-point scale selector (three members, with the neighbours' agreement features) and
+    # the second one for points whose sensor is known (three members trained with virtual scans in the mix)
+    shipped = replace(CPU_P2P_RES, scale_hidden=128, scale_context=16, scale_members=3, scan_scale_members=3)
     net = load_weights(path, config=shipped)  # strict: hash, config, every tensor
     assert net.config == shipped and net.scale_selector is not None and not net.training
+    assert net.scan_scale_selector is not None and net.scan_scale_selector.members == 3
 
 
 @pytest.mark.parametrize("name", sorted(SHIPPED_MODELS))

@@ -238,3 +238,41 @@ def test_an_ensemble_averages_its_members_weights_and_a_model_carries_it(tmp_pat
     assert net.scale_selector.members == 2
     back = _saved_and_applied(net, tmp_path / "ens.safetensors", seed=22)  # strict: every member's tensors
     assert back.scale_selector.members == 2
+
+
+def test_a_scan_selector_takes_only_the_points_a_sensor_saw(tmp_path):
+    cfg = replace(TINY, scan_scale_members=1)
+    old = {k: v for k, v in TINY.to_dict().items() if k != "scan_scale_members"}  # a file written before the key
+    assert config_from_dict(old).scan_scale_members == 0 and config_from_dict(cfg.to_dict()) == cfg
+    with pytest.raises(ValueError, match="scan_scale_members needs scale_hidden"):
+        OCMGNet(replace(cfg, scale_hidden=0))
+    torch.manual_seed(0)
+    net = OCMGNet(cfg).eval()
+    assert OCMGNet(TINY).scan_scale_selector is None and net.scan_scale_selector is not None
+    with torch.no_grad():  # two selectors that surely differ
+        for w in net.scan_scale_selector.parameters():
+            w.add_(0.5 * torch.randn_like(w))
+    back = _saved_and_applied(net, tmp_path / "scan.safetensors", seed=23)  # strict: both selectors' tensors
+    assert back.scan_scale_selector.members == 1
+    p, _ = _noisy_sphere(MIN_POINTS, 0.02, seed=24)
+    init = estimate_initial_normals(p, seed=0)
+    sensed = np.zeros(len(p), bool)
+    sensed[: len(p) // 3] = True
+    plain = select_scales(p, init, net.scale_selector)
+    both = select_scales(p, init, net.scale_selector, scan_selector=net.scan_scale_selector, sensed=sensed)
+    scan = select_scales(p, init, net.scan_scale_selector)
+    assert np.array_equal(both[~sensed], plain[~sensed]), "points without a sensor changed"
+    gap = float(np.abs(both[sensed] - scan[sensed]).max())
+    assert gap < 1e-6, f"sensed points are {gap:.1e} off the scan selector's normals"
+    assert not np.allclose(plain[sensed], scan[sensed]), "the two selectors agree: the test shows nothing"
+    assert np.array_equal(select_scales(p, init, net.scale_selector, scan_selector=net.scan_scale_selector), plain)
+    # refine: a viewpoint (every point sensed) takes the scan selector, no viewpoint the first one
+    plain_net = OCMGNet(TINY).eval()
+    plain_net.load_state_dict({k: v for k, v in net.state_dict().items() if not k.startswith("scan_scale_selector.")})
+    kw = dict(init=init, return_confidence=False)
+    assert np.array_equal(refine_normals_array(p, model=net, **kw), refine_normals_array(p, model=plain_net, **kw))
+    sensors = 3.0 * p  # one sensor outside each point, on its own ray
+    with_vp = refine_normals_array(p, viewpoint=sensors, model=net, **kw)
+    assert not np.allclose(with_vp, refine_normals_array(p, viewpoint=sensors, model=plain_net, **kw)), \
+        "a viewpoint did not bring in the scan selector"
+    assert np.all(np.einsum("ij,ij->i", with_vp, sensors - p) > 0), "a normal turned away from its sensor"

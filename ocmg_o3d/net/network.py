@@ -56,7 +56,11 @@ class OCMGConfig:
     fits (:func:`ocmg_o3d.net.scales.multiscale_fits`' ``steps``), ``scale_context``
     the neighbours over which the selector sees how each fit's normals agree
     (its ``context``; ``0``: not at all), ``scale_members`` the number of MLPs
-    whose weights it averages.
+    whose weights it averages. ``scan_scale_members > 0`` adds a second selector
+    of the same sizes with that many members (trained with virtual depth-camera
+    scans in the mix), used instead of the first for the points whose sensor is
+    known (a viewpoint given, or a cloud stored in its sensor's frame); ``0``:
+    none, every point takes the first.
     """
 
     name: str = "paper"
@@ -90,6 +94,7 @@ class OCMGConfig:
     scale_steps: int = 8
     scale_context: int = 0
     scale_members: int = 1
+    scan_scale_members: int = 0
 
     def to_dict(self) -> dict:
         return {k: list(v) if isinstance(v, tuple) else v for k, v in asdict(self).items()}
@@ -97,7 +102,7 @@ class OCMGConfig:
 
 #: Config keys added after weights were first shipped, with the value that files written before them mean.
 ADDED_KEYS = {"sign_augment": True, "patch_span": 0.0, "scale_hidden": 0, "scale_steps": 8, "scale_context": 0,
-              "scale_members": 1}
+              "scale_members": 1, "scan_scale_members": 0}
 
 
 def config_from_dict(d: dict) -> OCMGConfig:
@@ -179,6 +184,10 @@ class OCMGNet(nn.Module):
         self.residual_gain = nn.Parameter(torch.tensor(RESIDUAL_GAIN)) if c.init_residual else None
         self.scale_selector = (ScaleSelector(n_scales(c.scale_steps), c.scale_hidden, c.scale_context,
                                              c.scale_members) if c.scale_hidden else None)
+        if c.scan_scale_members and not c.scale_hidden:
+            raise ValueError("scan_scale_members needs scale_hidden > 0 (the scan selector has the first's sizes)")
+        self.scan_scale_selector = (ScaleSelector(n_scales(c.scale_steps), c.scale_hidden, c.scale_context,
+                                                  c.scan_scale_members) if c.scan_scale_members else None)
         if c.init_residual:  # start close to the initial normals: small learned part
             with torch.no_grad():
                 self.wnp.linear.weight.mul_(0.1)

@@ -317,7 +317,8 @@ def ensemble(selectors) -> ScaleSelector:
 
 
 def select_scales(points: np.ndarray, init: np.ndarray, selector: ScaleSelector, *, seed: int = 0,
-                  tree: cKDTree | None = None, chunk: int = 8192) -> np.ndarray:
+                  tree: cKDTree | None = None, chunk: int = 8192, scan_selector: ScaleSelector | None = None,
+                  sensed: np.ndarray | None = None) -> np.ndarray:
     """The selector's normals for a whole cloud: ``(N, 3) float64`` unit, each on ``init``'s side.
 
     Parameters
@@ -333,6 +334,11 @@ def select_scales(points: np.ndarray, init: np.ndarray, selector: ScaleSelector,
         A tree of ``points`` to reuse.
     chunk : int, default 8192
         Points per pass of the selector.
+    scan_selector : ScaleSelector, optional
+        Used instead of ``selector`` at the points of ``sensed`` (the same fits
+        and features; ``selector``'s output elsewhere is what it is without it).
+    sensed : ndarray, shape (N,), bool, optional
+        The points whose sensor is known; ``None``: none.
     """
     from ..initializer import noise_statistic
 
@@ -342,12 +348,20 @@ def select_scales(points: np.ndarray, init: np.ndarray, selector: ScaleSelector,
     out = np.empty_like(init)
     dtype = next(selector.parameters()).dtype
     device = next(selector.parameters()).device
+
+    def apply(sel, rows):
+        with torch.inference_mode():
+            n = sel(torch.from_numpy(normals[rows]).to(device, dtype), torch.from_numpy(feats[rows]).to(device, dtype),
+                    torch.from_numpy(init[rows]).to(device, dtype))
+        return n.double().cpu().numpy()
+
     for c0 in range(0, len(points), int(chunk)):
         sl = slice(c0, c0 + int(chunk))
-        with torch.inference_mode():
-            n = selector(torch.from_numpy(normals[sl]).to(device, dtype), torch.from_numpy(feats[sl]).to(device, dtype),
-                         torch.from_numpy(init[sl]).to(device, dtype))
-        out[sl] = n.double().cpu().numpy()
+        out[sl] = apply(selector, sl)
+    if scan_selector is not None and sensed is not None and sensed.any():
+        rows = np.flatnonzero(sensed)
+        for c0 in range(0, len(rows), int(chunk)):
+            out[rows[c0: c0 + int(chunk)]] = apply(scan_selector, rows[c0: c0 + int(chunk)])
     out /= np.linalg.norm(out, axis=1, keepdims=True)
     return out
 
