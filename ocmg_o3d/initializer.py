@@ -375,12 +375,14 @@ def _pca_o3d_released(points: np.ndarray, k: int, started=None) -> np.ndarray:
     """:func:`_pca_o3d` through Open3D's tensor API, which releases the GIL while it runs (the legacy call
     holds it): run in a thread, it overlaps the MST (which holds the GIL and, in Qhull's Delaunay, one core).
     The same neighbours and plane fits: on 100K-point clouds its normals are within 3e-6 deg of
-    :func:`_pca_o3d`'s. ``started`` (a ``threading.Event``) is set just before the call."""
+    :func:`_pca_o3d`'s. ``started`` (a ``threading.Event``) is set just before the call, or on an error before it."""
     import open3d as o3d
 
-    pc = o3d.t.geometry.PointCloud(o3d.core.Tensor(np.ascontiguousarray(points, dtype=np.float64)))
-    if started is not None:
-        started.set()
+    try:
+        pc = o3d.t.geometry.PointCloud(o3d.core.Tensor(np.ascontiguousarray(points, dtype=np.float64)))
+    finally:  # set even on an error, so that the caller waiting for it never hangs (the error then comes out)
+        if started is not None:
+            started.set()
     pc.estimate_normals(max_nn=int(k))
     n = pc.point.normals.numpy().astype(np.float64, copy=True)
     length = np.linalg.norm(n, axis=1)

@@ -127,6 +127,18 @@ def test_fine_pca_beside_the_mst_gives_the_sequential_normals(monkeypatch):
     assert (cos[25_000:] > 0.99).mean() > 0.99, f"small sphere: {(cos[25_000:] > 0.99).mean():.3f} within 8 deg"
 
 
+def test_an_error_in_the_threaded_pca_comes_out_instead_of_a_hang(monkeypatch):
+    import open3d as o3d
+
+    def broken(*a, **kw):
+        raise MemoryError("no room for the tensor")
+
+    p, _ = sphere_points(25_000, np.random.default_rng(1))
+    monkeypatch.setattr(o3d.core, "Tensor", broken)
+    with pytest.raises(MemoryError, match="no room for the tensor"):
+        estimate_initial_normals(p, k=30)
+
+
 def test_recentring_survey_offset_gives_same_normals():
     p, n = sphere_points(10_000, np.random.default_rng(0))
     base = estimate_initial_normals(p)
