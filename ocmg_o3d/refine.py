@@ -388,7 +388,7 @@ def _refine_cloud(pts, init, net, mode, batch_size, seed, flip_margin, progress,
 
         if len(pts) >= MIN_POINTS:
             # points a sensor saw (a viewpoint, or the origin rule) take the selector trained with scans, if any
-            sensed = None if rays is None else np.abs(rays).sum(axis=1) > 0
+            sensed = None if rays is None else rays.any(axis=1)
             cloud.init = init = select_scales(cloud.points, init, net.scale_selector, seed=seed, tree=cloud.tree,
                                               scan_selector=getattr(net, "scan_scale_selector", None), sensed=sensed)
     if cfg.patch_span:

@@ -33,11 +33,11 @@ def main(argv=None) -> int:
     from ocmg_o3d.eval import bench, metrics, protocol
 
     threshold = init_mod._OVERLAP_MIN_POINTS
+    o3d, init = bench.get_estimator("o3d-k96").fn, bench.get_estimator("init").fn
     rows = []
     for shape in protocol.list_shapes(a.shapes, names=a.names.split(",")):
         for s in protocol.make_variants(shape, a.variants.split(","), n_points=a.points, seed=a.seed):
             secs = {"o3d-k96": [], "sequential": [], "beside": []}
-            o3d, init = bench.get_estimator("o3d-k96").fn, bench.get_estimator("init").fn
             out = {}
             for _ in range(a.rounds):
                 t = time.perf_counter()

@@ -15,8 +15,6 @@ import json
 import warnings
 from pathlib import Path
 
-import numpy as np
-
 
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
@@ -39,7 +37,7 @@ def main(argv=None) -> int:
         for s in protocol.make_variants(shape, protocol.VARIANTS, n_points=a.points, seed=a.seed):
             keep = ~isolated_points(s.points)
             o = _initial_normals(s.points[keep], seed=a.seed, drop_isolated=False, poisson_signs=True)
-            sensed = 0 if o.rays is None else int((np.abs(o.rays).sum(axis=1) > 0).sum())
+            sensed = 0 if o.rays is None else int(o.rays.any(axis=1).sum())
             rows.append({"shape": s.shape, "variant": s.variant, "orientation": o.info.orientation,
                          "sensed": sensed, "open_points": o.info.open_points})
             print(json.dumps(rows[-1]), flush=True)

@@ -46,6 +46,24 @@ def _rmse_u(n: np.ndarray, g: np.ndarray) -> float:
     return rmse(angle_errors(n, g, oriented=False))
 
 
+def _cached_fits(fits_cache, stem: str, agg_steps: int, context: int, compute):
+    """``compute()`` -> ``(n, f, init, g)`` at a cloud's queries; with ``fits_cache`` (a folder) read from /
+    written to ``stem`` plus the fit options (``_a``, ``_c``) and ``.npz`` there."""
+    from ocmg_o3d.net.scales import AGG_STEPS
+
+    if fits_cache is None:
+        return compute()
+    key = Path(fits_cache) / (f"{stem}{'' if agg_steps == AGG_STEPS else f'_a{agg_steps}'}"
+                              f"{f'_c{context}' if context else ''}.npz")
+    if key.is_file():
+        z = np.load(key)
+        return z["n"], z["f"], z["init"], z["g"]
+    n, f, init, g = compute()
+    key.parent.mkdir(parents=True, exist_ok=True)
+    np.savez(key, n=n, f=f, init=init, g=g)
+    return n, f, init, g
+
+
 def _samples(names, variants, seeds, queries, cache, eval_subset, progress, fits_cache, agg_steps, context):
     """Per cloud: (shape, variant, fit normals, features, initial normals, targets) at its queries.
 
@@ -56,7 +74,7 @@ def _samples(names, variants, seeds, queries, cache, eval_subset, progress, fits
 
     from ocmg_o3d.eval import protocol
     from ocmg_o3d.initializer import noise_statistic
-    from ocmg_o3d.net.scales import AGG_STEPS, multiscale_fits
+    from ocmg_o3d.net.scales import multiscale_fits
     from ocmg_o3d.net.training import cached_initial_normals
 
     shapes = protocol.list_shapes("train", names=names)
@@ -65,28 +83,19 @@ def _samples(names, variants, seeds, queries, cache, eval_subset, progress, fits
         for seed in seeds:
             for shape in shapes:
                 for s in protocol.make_variants(shape, variants, n_points=100_000, seed=seed):
-                    key = None
-                    if fits_cache is not None:
-                        key = Path(fits_cache) / (f"{s.shape}_{s.variant}_s{seed}_"
-                                                  f"{'eval' if eval_subset else f'q{queries}'}"
-                                                  f"{'' if agg_steps == AGG_STEPS else f'_a{agg_steps}'}"
-                                                  f"{f'_c{context}' if context else ''}.npz")
-                        if key.is_file():
-                            z = np.load(key)
-                            out.append((s.shape, s.variant, z["n"], z["f"], z["init"], z["g"]))
-                            bar.update()
-                            continue
-                    p = s.points
-                    # the cache of ocmg-o3d train --cache: initial normals without sign repair, as in training
-                    init = cached_initial_normals(s, seed=seed, cache_dir=cache, sign_repair=False)
-                    noise = noise_statistic(np.unique(p, axis=0), seed=seed)
-                    q = (protocol.eval_subset(len(p)) if eval_subset else
-                         np.random.default_rng([seed, 7]).choice(len(p), min(queries, len(p)), replace=False))
-                    n, f = multiscale_fits(p, init, noise=noise, at=q, steps=agg_steps, context=context)
-                    out.append((s.shape, s.variant, n, f, init[q], s.normals[q]))
-                    if key is not None:
-                        key.parent.mkdir(parents=True, exist_ok=True)
-                        np.savez(key, n=n, f=f, init=init[q], g=s.normals[q])
+                    def compute(s=s, seed=seed):
+                        p = s.points
+                        # the cache of ocmg-o3d train --cache: initial normals without sign repair, as in training
+                        init = cached_initial_normals(s, seed=seed, cache_dir=cache, sign_repair=False)
+                        noise = noise_statistic(np.unique(p, axis=0), seed=seed)
+                        q = (protocol.eval_subset(len(p)) if eval_subset else
+                             np.random.default_rng([seed, 7]).choice(len(p), min(queries, len(p)), replace=False))
+                        n, f = multiscale_fits(p, init, noise=noise, at=q, steps=agg_steps, context=context)
+                        return n, f, init[q], s.normals[q]
+
+                    stem = f"{s.shape}_{s.variant}_s{seed}_{'eval' if eval_subset else f'q{queries}'}"
+                    fits = _cached_fits(fits_cache, stem, agg_steps, context, compute)
+                    out.append((s.shape, s.variant, *fits))
                     bar.update()
     return out
 
@@ -98,7 +107,7 @@ def _scan_samples(names, views, merged, queries, cache, eval_all, progress, fits
     the initial normals facing each point's sensor, the CND-modified targets). Variants ``scan-view`` and
     ``scan-merged``; ``eval_all``: every point of a scan is a query (validation), else ``queries`` random ones."""
     from ocmg_o3d.initializer import noise_statistic
-    from ocmg_o3d.net.scales import AGG_STEPS, multiscale_fits
+    from ocmg_o3d.net.scales import multiscale_fits
     from ocmg_o3d.net.training import load_scan_clouds
 
     out = []
@@ -106,25 +115,18 @@ def _scan_samples(names, views, merged, queries, cache, eval_all, progress, fits
                               progress=progress)
     for c in clouds:
         shape, kind = c.name.split("/")
-        variant = kind.rstrip("0123456789")
-        key = None
-        if fits_cache is not None:
-            key = Path(fits_cache) / (f"{shape}_{kind}_s{seed}_{'all' if eval_all else f'q{queries}'}"
-                                      f"{'' if agg_steps == AGG_STEPS else f'_a{agg_steps}'}"
-                                      f"{f'_c{context}' if context else ''}.npz")
-            if key.is_file():
-                z = np.load(key)
-                out.append((shape, variant, z["n"], z["f"], z["init"], z["g"]))
-                continue
-        p = c.points
-        noise = noise_statistic(np.unique(p, axis=0), seed=seed)
-        q = (np.arange(len(p)) if eval_all else
-             np.random.default_rng([seed, 7]).choice(len(p), min(queries, len(p)), replace=False))
-        n, f = multiscale_fits(p, c.init, noise=noise, at=q, steps=agg_steps, context=context, tree=c.tree)
-        out.append((shape, variant, n, f, c.init[q], c.target[q]))
-        if key is not None:
-            key.parent.mkdir(parents=True, exist_ok=True)
-            np.savez(key, n=n, f=f, init=c.init[q], g=c.target[q])
+
+        def compute(c=c):
+            p = c.points
+            noise = noise_statistic(np.unique(p, axis=0), seed=seed)
+            q = (np.arange(len(p)) if eval_all else
+                 np.random.default_rng([seed, 7]).choice(len(p), min(queries, len(p)), replace=False))
+            n, f = multiscale_fits(p, c.init, noise=noise, at=q, steps=agg_steps, context=context, tree=c.tree)
+            return n, f, c.init[q], c.target[q]
+
+        stem = f"{shape}_{kind}_s{seed}_{'all' if eval_all else f'q{queries}'}"
+        fits = _cached_fits(fits_cache, stem, agg_steps, context, compute)
+        out.append((shape, kind.rstrip("0123456789"), *fits))
     return out
 
 

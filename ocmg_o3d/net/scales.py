@@ -355,10 +355,12 @@ def select_scales(points: np.ndarray, init: np.ndarray, selector: ScaleSelector,
                     torch.from_numpy(init[rows]).to(device, dtype))
         return n.double().cpu().numpy()
 
+    use_scan = scan_selector is not None and sensed is not None and sensed.any()
     for c0 in range(0, len(points), int(chunk)):
         sl = slice(c0, c0 + int(chunk))
-        out[sl] = apply(selector, sl)
-    if scan_selector is not None and sensed is not None and sensed.any():
+        if not (use_scan and sensed[sl].all()):  # a chunk the scan selector takes whole is not computed twice
+            out[sl] = apply(selector, sl)
+    if use_scan:
         rows = np.flatnonzero(sensed)
         for c0 in range(0, len(rows), int(chunk)):
             out[rows[c0: c0 + int(chunk)]] = apply(scan_selector, rows[c0: c0 + int(chunk)])
