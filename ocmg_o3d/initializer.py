@@ -62,6 +62,11 @@ _MIN_O3D_COMPONENT = 64
 #: from this many distinct points on, the fine PCA runs beside the MST (:func:`_pca_o3d_released`; on a
 #: 100K-point cloud the pair took 6.7 s instead of 7.8 s in sequence); below it the thread is not worth starting
 _OVERLAP_MIN_POINTS = 20_000
+#: ... and up to this many: Open3D's tensor PCA holds every point's neighbour lists at once, beside the MST's own
+#: peak (the analytic torus, low noise, peak RSS of the initialiser alone at 500K points: 2.30 GB threaded,
+#: 1.50 GB in sequence; the default refinement of 1M points in 500K tiles: 4.61 GB against 1.99 GB, issue 6's
+#: bar is 2 GB; at 100K the same 0.74 / 0.73 GB, at 200K 1.11 / 0.93 GB; BENCHMARKS.md section 6)
+_OVERLAP_MAX_POINTS = 150_000
 _STAT_K = 24
 #: orientation runs on smoother "guide" normals (PCA k=112), MST graph k=10, as the
 #: authors' setting; on 54 clouds of 10 train shapes its mean oriented RMSE
@@ -597,8 +602,9 @@ def _initial_normals(pts: np.ndarray, *, k: int | None = None, k_mst: int | None
     # the default guide size is capped like k (a fifth of a small cloud); an explicit one is kept
     k_orient = int(min(k_orient, n) if k_orient is not None else min(_K_ORIENT, max(k, n // 5)))
     k_mst = int(min(k_mst if k_mst is not None else _K_MST, n - 1))
-    # with an MST to run and a guide of its own size, the fine PCA runs in a thread beside the MST
-    overlap = rays is None and k_orient != k and n >= _OVERLAP_MIN_POINTS
+    # with an MST to run and a guide of its own size, the fine PCA runs in a thread beside the MST (not on the
+    # largest clouds and tiles, where its neighbour lists would add to the MST's memory)
+    overlap = rays is None and k_orient != k and _OVERLAP_MIN_POINTS <= n <= _OVERLAP_MAX_POINTS
     normals = None if overlap else _pca_o3d(uq, max(k, 3))
 
     kg = min(_GRAPH_K, n - 1)

@@ -127,6 +127,25 @@ def test_fine_pca_beside_the_mst_gives_the_sequential_normals(monkeypatch):
     assert (cos[25_000:] > 0.99).mean() > 0.99, f"small sphere: {(cos[25_000:] > 0.99).mean():.3f} within 8 deg"
 
 
+def test_the_fine_pca_runs_beside_the_mst_only_up_to_its_size_cap(monkeypatch):
+    # above _OVERLAP_MAX_POINTS the threaded PCA's neighbour lists would add to the MST's peak memory (the 1M
+    # torus in 500K tiles: 4.61 GB threaded against 1.99 GB); the cap is lowered here to keep the cloud small
+    import ocmg_o3d.initializer as init_mod
+
+    p, _ = sphere_points(25_000, np.random.default_rng(2))
+    calls = []
+    real = init_mod._pca_o3d_released
+    monkeypatch.setattr(init_mod, "_pca_o3d_released", lambda *a, **kw: calls.append(1) or real(*a, **kw))
+    monkeypatch.setattr(init_mod, "_OVERLAP_MAX_POINTS", 24_999)
+    above = estimate_initial_normals(p, k=30)
+    assert not calls, "the fine PCA ran in a thread on a cloud above the size cap"
+    monkeypatch.setattr(init_mod, "_OVERLAP_MAX_POINTS", 25_000)
+    at = estimate_initial_normals(p, k=30)
+    assert calls == [1], f"the fine PCA ran in a thread {len(calls)} times at the cap, expected once"
+    ang = metrics.angle_errors(above, at, oriented=True)
+    assert ang.max() < 1e-4, f"sequential and threaded normals differ by up to {ang.max():.2e} deg"
+
+
 def test_an_error_in_the_threaded_pca_comes_out_instead_of_a_hang(monkeypatch):
     import open3d as o3d
 
