@@ -9,7 +9,24 @@ from __future__ import annotations
 
 import numpy as np
 
-__all__ = ["as_points", "as_normals", "check_spans_plane"]
+__all__ = ["as_points", "as_normals", "check_spans_plane", "check_seed"]
+
+
+def check_seed(seed, *, name: str = "seed") -> int:
+    """``seed`` as a Python int: a non-negative integer (``int`` or a NumPy integer, not ``bool``).
+
+    Raises
+    ------
+    TypeError
+        If ``seed`` is not an integer ("seed must be a non-negative integer; got 1.5 (float)").
+    ValueError
+        If it is negative.
+    """
+    if isinstance(seed, (bool, np.bool_)) or not isinstance(seed, (int, np.integer)):
+        raise TypeError(f"{name} must be a non-negative integer; got {seed!r} ({type(seed).__name__})")
+    if seed < 0:
+        raise ValueError(f"{name} must be a non-negative integer; got {int(seed)}")
+    return int(seed)
 
 
 def as_points(points, *, name: str = "points", min_points: int = 1) -> np.ndarray:

@@ -51,7 +51,7 @@ from scipy.sparse import coo_matrix
 from scipy.sparse.csgraph import breadth_first_order, connected_components, minimum_spanning_tree
 from scipy.spatial import cKDTree
 
-from ._validation import as_points, as_view_rays, check_spans_plane
+from ._validation import as_points, as_view_rays, check_seed, check_spans_plane
 from .viewpoint import OrientationWarning, face, origin_is_sensor
 
 __all__ = ["InitInfo", "noise_statistic", "choose_k", "repair_signs", "isolated_points", "estimate_initial_normals",
@@ -470,6 +470,7 @@ def _validated_initial(pts: np.ndarray, *, viewpoint, k, k_mst, k_orient, sign_r
     """The rest of the public functions' validation on ``as_points`` output, then :func:`_initial_normals`."""
     check_spans_plane(pts)
     _check_sizes(k=k, k_mst=k_mst, k_orient=k_orient)
+    seed = check_seed(seed)
     return _initial_normals(pts, k=k, k_mst=k_mst, k_orient=k_orient, sign_repair=sign_repair, seed=seed,
                             rays=as_view_rays(viewpoint, pts), poisson_signs=bool(poisson_signs))
 

@@ -247,11 +247,11 @@ def refine_normals_array(points, *, viewpoint=None, init=None, model=None, mode:
         decisively, near 0 when they disagree or hesitate.
     """
     _check_options(mode=mode, batch_size=batch_size, flip_margin=flip_margin, max_tile_points=max_tile_points,
-                   precision=precision)
+                   precision=precision, seed=seed)
     device = resolve_device(device)
     pts = as_points(points, min_points=3)
     normals, conf = _refine_array(pts, *_validated(pts, init, viewpoint), model=model, mode=mode,
-                                  batch_size=int(batch_size), seed=seed, flip_margin=float(flip_margin),
+                                  batch_size=int(batch_size), seed=int(seed), flip_margin=float(flip_margin),
                                   max_tile_points=max_tile_points, precision=precision, progress=progress,
                                   device=device, confidence=bool(return_confidence),
                                   poisson_signs=bool(poisson_signs))
@@ -293,7 +293,10 @@ def resolve_device(device) -> str:
     return device
 
 
-def _check_options(*, mode, batch_size, flip_margin, max_tile_points, precision) -> None:
+def _check_options(*, mode, batch_size, flip_margin, max_tile_points, precision, seed=0) -> None:
+    from ._validation import check_seed
+
+    check_seed(seed)
     if mode not in MODES:
         raise ValueError(f"mode must be one of {sorted(MODES)}; got {mode!r}")
     if isinstance(batch_size, bool) or int(batch_size) != batch_size or batch_size < 1:
@@ -569,7 +572,7 @@ def refine_normals(pcd, *, viewpoint=None, init=None, model=None, mode: str = "f
     from ._o3d import cloud_normals, cloud_points, with_normals
 
     _check_options(mode=mode, batch_size=batch_size, flip_margin=FLIP_MARGIN, max_tile_points=max_tile_points,
-                   precision=precision)
+                   precision=precision, seed=seed)
     device = resolve_device(device)
     pts = cloud_points(pcd, min_points=3)
     if isinstance(init, str):

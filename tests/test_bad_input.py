@@ -149,6 +149,18 @@ assert np.array_equal(out.point.positions.numpy(), t.point.positions.numpy())
 print('OK')""", "OK"),
     ("reconstruct_one_point", "oc.reconstruct(np.zeros((1, 3)), normals=np.array([[0, 0, 1.0]]))",
      ("ValueError", "has 1 distinct points; Poisson reconstruction needs at least 16")),
+    ("seed_float", "p, _ = ball(500); oc.refine_normals(p, seed=1.5)",
+     ("TypeError", "seed must be a non-negative integer; got 1.5 (float)")),
+    ("seed_negative", "p, _ = ball(500); oc.initial_normals(p, seed=-1)",
+     ("ValueError", "seed must be a non-negative integer; got -1")),
+    ("seed_none", "p, _ = ball(500); oc.denoise(p, seed=None)",
+     ("TypeError", "seed must be a non-negative integer; got None (NoneType)")),
+    ("seed_numpy_int", """
+p, v = ball(3000)
+a = oc.refine_normals_array(p, seed=np.int64(3))[0]
+b = oc.refine_normals_array(p, seed=3)[0]
+assert np.array_equal(a, b), 'a NumPy integer seed gave other normals than the same int'
+print('OK')""", "OK"),
     ("denoise_collinear", "t = np.linspace(0, 1, 300)[:, None]; oc.denoise(t * [1.0, 0, 0])", ("ValueError", "collinear")),
 ]
 

@@ -15,7 +15,7 @@ from __future__ import annotations
 import numpy as np
 from scipy.spatial import cKDTree
 
-from .._validation import as_normals, as_points
+from .._validation import as_normals, as_points, check_seed
 
 __all__ = ["denoise_points", "denoise"]
 
@@ -69,6 +69,7 @@ def denoise(pcd, *, normals=None, iterations: int = 15, k: int = 15, renormal: b
     from .._o3d import cloud_normals, cloud_points, with_normals
     from ..initializer import estimate_initial_normals
 
+    seed = check_seed(seed)
     pts = cloud_points(pcd, min_points=3)
     if normals is None:
         normals = cloud_normals(pcd)
