@@ -9,7 +9,19 @@ from __future__ import annotations
 
 import numpy as np
 
-__all__ = ["as_points", "as_normals", "check_spans_plane", "check_seed"]
+__all__ = ["as_points", "as_normals", "check_spans_plane", "check_seed", "is_integral", "is_real"]
+
+
+def is_real(val) -> bool:
+    """Whether ``val`` is a finite real number (a Python or NumPy int or float; not ``bool``, ``None`` or str)."""
+    if isinstance(val, (bool, np.bool_)) or not isinstance(val, (int, float, np.integer, np.floating)):
+        return False
+    return bool(np.isfinite(val))
+
+
+def is_integral(val) -> bool:
+    """Whether ``val`` is a whole number: an int, a NumPy integer or an integral float (``1e6``); not ``bool``."""
+    return is_real(val) and float(val).is_integer()
 
 
 def check_seed(seed, *, name: str = "seed") -> int:

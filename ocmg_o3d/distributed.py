@@ -614,12 +614,12 @@ def refine_tiles(inputs, out_dir, *, scheduler: str | None = None, n_workers: in
         raise ValueError(f"method must be one of {METHODS}; got {method!r}")
     if invalid not in ("error", "keep"):
         raise ValueError(f"invalid must be 'error' or 'keep'; got {invalid!r}")
-    from ._validation import check_seed
+    from ._validation import check_seed, is_integral
 
     seed = check_seed(seed)
     for name, val, least in (("n_workers", n_workers, 1), ("threads_per_worker", threads_per_worker, 1),
                              ("tile_points", tile_points, 1000)):
-        if isinstance(val, bool) or int(val) != val or val < least:
+        if not is_integral(val) or val < least:
             raise ValueError(f"{name} must be an integer >= {least}; got {val!r}")
     if viewpoint is not None and not isinstance(viewpoint, str):
         viewpoint = np.asarray(viewpoint, dtype=np.float64)

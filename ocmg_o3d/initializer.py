@@ -51,7 +51,7 @@ from scipy.sparse import coo_matrix
 from scipy.sparse.csgraph import breadth_first_order, connected_components, minimum_spanning_tree
 from scipy.spatial import cKDTree
 
-from ._validation import as_points, as_view_rays, check_seed, check_spans_plane
+from ._validation import as_points, as_view_rays, check_seed, check_spans_plane, is_integral
 from .viewpoint import OrientationWarning, face, origin_is_sensor
 
 __all__ = ["InitInfo", "noise_statistic", "choose_k", "repair_signs", "isolated_points", "estimate_initial_normals",
@@ -477,7 +477,7 @@ def _validated_initial(pts: np.ndarray, *, viewpoint, k, k_mst, k_orient, sign_r
 
 def _check_sizes(**sizes) -> None:
     for name, val in sizes.items():
-        if val is not None and (isinstance(val, bool) or int(val) != val or val < 3):
+        if val is not None and (not is_integral(val) or val < 3):
             raise ValueError(f"{name} must be an integer >= 3; got {val!r}")
 
 

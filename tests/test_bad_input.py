@@ -200,3 +200,31 @@ def test_cli_bad_files(tmp_path, name, content, fragment):
                            capture_output=True, text=True, timeout=120)
         assert r.returncode == 2, f"{cmd}: exit {r.returncode}, stderr {r.stderr[-500:]}"
         assert fragment in r.stderr and "Traceback" not in r.stderr, r.stderr[-500:]
+
+
+@pytest.mark.parametrize("fn,kwargs,fragment", [
+    ("refine_normals_array", {"batch_size": None}, "batch_size must be a positive integer; got None"),
+    ("refine_normals_array", {"batch_size": "a"}, "batch_size must be a positive integer; got 'a'"),
+    ("refine_normals_array", {"flip_margin": None}, "flip_margin must be in [0, 1]; got None"),
+    ("refine_normals_array", {"max_tile_points": float("nan")}, "max_tile_points must be None or an integer >= 1000"),
+    ("refine_normals", {"max_tile_points": "x"}, "max_tile_points must be None or an integer >= 1000; got 'x'"),
+    ("initial_normals", {"k": "a"}, "k must be an integer >= 3; got 'a'"),
+    ("initial_normals", {"k_mst": True}, "k_mst must be an integer >= 3; got True"),
+    ("denoise", {"iterations": "a"}, "iterations must be a non-negative integer; got 'a'"),
+    ("reconstruct", {"depth": "8"}, "depth must be an integer in 1..12; got '8'"),
+    ("reconstruct", {"trim": None}, "trim must be in [0, 1); got None"),
+])
+def test_options_of_the_wrong_type_are_named(fn, kwargs, fragment):
+    # checked before any work, as a ValueError naming the option (before: int(None) / float('x') errors
+    # from deep inside that did not say which option)
+    import numpy as np
+
+    import ocmg_o3d as oc
+
+    p = np.random.default_rng(0).normal(size=(500, 3))
+    p /= np.linalg.norm(p, axis=1, keepdims=True)
+    if fn == "reconstruct":
+        kwargs = {"normals": p, **kwargs}
+    with pytest.raises(ValueError) as err:
+        getattr(oc, fn)(p, **kwargs)
+    assert fragment in str(err.value), f"expected {fragment!r}; got {err.value}"

@@ -15,7 +15,7 @@ from __future__ import annotations
 import numpy as np
 from scipy.spatial import cKDTree
 
-from .._validation import as_normals, as_points, check_seed
+from .._validation import as_normals, as_points, check_seed, is_integral
 
 __all__ = ["denoise_points", "denoise"]
 
@@ -24,9 +24,9 @@ def denoise_points(points, normals, *, iterations: int = 15, k: int = 15) -> np.
     """Array core of :func:`denoise`: ``(N, 3)`` points and unit normals -> ``(N, 3) float64`` points."""
     pts = as_points(points, min_points=2)
     nrm = as_normals(normals, len(pts))
-    if int(iterations) != iterations or iterations < 0:
+    if not is_integral(iterations) or iterations < 0:
         raise ValueError(f"iterations must be a non-negative integer; got {iterations!r}")
-    if int(k) != k or k < 1:
+    if not is_integral(k) or k < 1:
         raise ValueError(f"k must be a positive integer; got {k!r}")
     k = int(min(k, len(pts) - 1))
     # work recentred so survey offsets keep their precision

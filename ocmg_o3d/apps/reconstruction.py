@@ -10,7 +10,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from .._validation import as_normals, check_spans_plane
+from .._validation import as_normals, check_spans_plane, is_integral, is_real
 
 __all__ = ["reconstruct", "MIN_POINTS"]
 
@@ -72,9 +72,9 @@ def reconstruct(pcd, *, depth: int = 8, backend: str = "open3d", trim: float = 0
 
     if backend not in _BACKENDS:
         raise ValueError(f"backend must be one of {_BACKENDS}; got {backend!r}")
-    if int(depth) != depth or not 1 <= depth <= 12:
+    if not is_integral(depth) or not 1 <= depth <= 12:
         raise ValueError(f"depth must be an integer in 1..12; got {depth!r}")
-    if not 0.0 <= trim < 1.0:
+    if not is_real(trim) or not 0.0 <= trim < 1.0:
         raise ValueError(f"trim must be in [0, 1); got {trim!r}")
     pts = cloud_points(pcd, min_points=1)
     if normals is None:
