@@ -146,6 +146,20 @@ def test_the_fine_pca_runs_beside_the_mst_only_up_to_its_size_cap(monkeypatch):
     assert ang.max() < 1e-4, f"sequential and threaded normals differ by up to {ang.max():.2e} deg"
 
 
+def test_callers_in_threads_get_the_normals_of_sequential_calls():
+    # the threaded fine PCA releases the GIL: calls from a caller's own threads (a service, Dask workers with
+    # several threads) then overlap inside Open3D, and must still give what one call at a time gives
+    from concurrent.futures import ThreadPoolExecutor
+
+    rng = np.random.default_rng(3)
+    clouds = [sphere_points(21_000, rng, radius=r)[0] for r in (1.0, 2.0)]
+    seq = [estimate_initial_normals(c, k=30) for c in clouds]
+    with ThreadPoolExecutor(2) as ex:
+        par = list(ex.map(lambda c: estimate_initial_normals(c, k=30), clouds))
+    diff = max(float(np.abs(a - b).max()) for a, b in zip(seq, par))
+    assert diff == 0.0, f"normals from threads differ from sequential calls by up to {diff:.2e}"
+
+
 def test_an_error_in_the_threaded_pca_comes_out_instead_of_a_hang(monkeypatch):
     import open3d as o3d
 
