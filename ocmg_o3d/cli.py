@@ -73,8 +73,9 @@ def _scan_input(a):
         names = a.sensor_fields.split(",")
         missing = [k for k in names if k not in valid.point]
         if missing:
+            others = sorted(k for k in valid.point if k != "positions")
             raise ValueError(f"--sensor-fields: {a.input} has no attribute {', '.join(missing)}; it has "
-                             f"{', '.join(sorted(k for k in valid.point if k != 'positions'))}")
+                             f"{', '.join(others) if others else 'none besides the positions'}")
         cols = [valid.point[k].numpy().astype(np.float64).reshape(len(valid.point.positions), -1) for k in names]
         vp = np.concatenate(cols, axis=1)
         if vp.shape[1] != 3:

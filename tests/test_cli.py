@@ -79,6 +79,10 @@ def test_init_command_and_errors(tmp_path):
     assert r.returncode == 2 and "not found" in r.stderr
     r = run("bench", "--estimators", "magic", "--shapes", "analytic")
     assert r.returncode == 2 and "unknown estimator" in r.stderr
+    r = run("init", str(src), str(tmp_path / "y.ply"), "--sensor-fields", "sx,sy,sz")
+    assert r.returncode == 2 and "has no attribute sx, sy, sz; it has none besides the positions" in r.stderr, r.stderr
+    r = run("init", str(src), str(tmp_path / "z.ply"), "--seed", "-1")
+    assert r.returncode == 2 and "seed must be a non-negative integer; got -1" in r.stderr, r.stderr
 
 
 def test_refine_command_keeps_points_and_orients_a_ball(tmp_path):
