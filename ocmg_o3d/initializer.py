@@ -442,7 +442,7 @@ def estimate_initial_normals(points, *, viewpoint=None, k: int | None = None, k_
         6.5-11 s where it iterates (BENCHMARKS.md sections 4f, 4g).
         ``False`` gives the initialiser before the check.
     seed : int, default 0
-        Seeds the query sample of the noise statistic, the jitter of the
+        A non-negative integer. Seeds the query sample of the noise statistic, the jitter of the
         MST copy and the Poisson check's sample.
     return_info : bool, default False
         Also return an :class:`InitInfo`.
@@ -752,6 +752,7 @@ def initial_normals(pcd, *, viewpoint=None, k: int | None = None, k_mst: int | N
         Check the signs against a Poisson surface (closed, low-noise clouds),
         see :func:`estimate_initial_normals`.
     seed : int, default 0
+        A non-negative integer; see :func:`estimate_initial_normals`.
 
     Returns
     -------

@@ -194,7 +194,8 @@ def refine_normals_array(points, *, viewpoint=None, init=None, model=None, mode:
         Query patches per forward pass; the result does not depend on it
         beyond float rounding (< 1e-5 degrees measured).
     seed : int, default 0
-        Seeds query selection, the global subsample draws and the initialiser.
+        A non-negative integer (or NumPy integer); seeds query selection, the
+        global subsample draws and the initialiser.
     flip_margin : float, default :data:`FLIP_MARGIN`
         A point's initial sign is reversed only when the confidence-weighted
         vote of its patches, ``sum(w c s) / sum(w)`` with ``s = -1`` for

@@ -58,6 +58,7 @@ def denoise(pcd, *, normals=None, iterations: int = 15, k: int = 15, renormal: b
         Recompute normals on the denoised points with the initialiser (the
         pipeline normals -> denoise -> normals).
     seed : int, default 0
+        A non-negative integer; seeds the initial normals when they are estimated.
 
     Returns
     -------
