@@ -7,21 +7,26 @@ degenerate input) cannot be caught from Python.
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 
 __all__ = ["as_points", "as_normals", "check_spans_plane", "check_seed", "is_integral", "is_real"]
 
 
 def is_real(val) -> bool:
-    """Whether ``val`` is a finite real number (a Python or NumPy int or float; not ``bool``, ``None`` or str)."""
-    if isinstance(val, (bool, np.bool_)) or not isinstance(val, (int, float, np.integer, np.floating)):
+    """Whether ``val`` is a finite real number (a Python or NumPy int of any size, or a finite float; not
+    ``bool``, ``None`` or str)."""
+    if isinstance(val, (bool, np.bool_)):
         return False
-    return bool(np.isfinite(val))
+    if isinstance(val, (int, np.integer)):
+        return True
+    return isinstance(val, (float, np.floating)) and math.isfinite(val)
 
 
 def is_integral(val) -> bool:
     """Whether ``val`` is a whole number: an int, a NumPy integer or an integral float (``1e6``); not ``bool``."""
-    return is_real(val) and float(val).is_integer()
+    return is_real(val) and (isinstance(val, (int, np.integer)) or float(val).is_integer())
 
 
 def check_seed(seed, *, name: str = "seed") -> int:

@@ -631,7 +631,7 @@ def refine_tiles(inputs, out_dir, *, scheduler: str | None = None, n_workers: in
     if method == "refine":
         from .refine import _inference_net, _resolve_model
 
-        _check_refine_options(mode, batch_size)
+        _check_refine_options(mode, batch_size, seed)
         from .refine import check_device_name
 
         check_device_name(device)
@@ -680,11 +680,11 @@ def refine_tiles(inputs, out_dir, *, scheduler: str | None = None, n_workers: in
     return report
 
 
-def _check_refine_options(mode, batch_size) -> None:
+def _check_refine_options(mode, batch_size, seed) -> None:
     from .refine import FLIP_MARGIN, _check_options
 
     _check_options(mode=mode, batch_size=batch_size, flip_margin=FLIP_MARGIN, max_tile_points=None,
-                   precision="float32")
+                   precision="float32", seed=seed)
 
 
 def _gather(client, futures: dict, desc: str, progress: bool) -> dict:

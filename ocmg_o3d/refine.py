@@ -7,7 +7,7 @@ from pathlib import Path
 
 import numpy as np
 
-from ._validation import as_normals, as_points, as_view_rays, check_spans_plane, is_integral, is_real
+from ._validation import as_normals, as_points, as_view_rays, check_seed, check_spans_plane, is_integral, is_real
 from .viewpoint import face
 
 __all__ = ["refine_normals", "refine_normals_array", "select_queries", "resolve_device", "MODES", "DEVICES",
@@ -294,15 +294,13 @@ def resolve_device(device) -> str:
     return device
 
 
-def _check_options(*, mode, batch_size, flip_margin, max_tile_points, precision, seed=0) -> None:
-    from ._validation import check_seed
-
+def _check_options(*, mode, batch_size, flip_margin, max_tile_points, precision, seed) -> None:
     check_seed(seed)
     if mode not in MODES:
         raise ValueError(f"mode must be one of {sorted(MODES)}; got {mode!r}")
     if not is_integral(batch_size) or batch_size < 1:
         raise ValueError(f"batch_size must be a positive integer; got {batch_size!r}")
-    if not is_real(flip_margin) or not 0.0 <= float(flip_margin) <= 1.0:
+    if not is_real(flip_margin) or not 0.0 <= flip_margin <= 1.0:
         raise ValueError(f"flip_margin must be in [0, 1]; got {flip_margin!r}")
     if max_tile_points is not None and (not is_integral(max_tile_points) or max_tile_points < 1000):
         raise ValueError(f"max_tile_points must be None or an integer >= 1000; got {max_tile_points!r}")

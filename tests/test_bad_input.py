@@ -228,3 +228,18 @@ def test_options_of_the_wrong_type_are_named(fn, kwargs, fragment):
     with pytest.raises(ValueError) as err:
         getattr(oc, fn)(p, **kwargs)
     assert fragment in str(err.value), f"expected {fragment!r}; got {err.value}"
+
+
+def test_integers_of_any_size_are_integers():
+    # a Python int past int64 is still an integer (before: a TypeError from NumPy's isfinite in the check);
+    # k is capped at the cloud's size, so k = 2**70 is k = N
+    import numpy as np
+
+    import ocmg_o3d as oc
+
+    p = np.random.default_rng(0).normal(size=(500, 3))
+    p /= np.linalg.norm(p, axis=1, keepdims=True)
+    huge = oc.initial_normals(p, k=2 ** 70)
+    assert np.array_equal(huge, oc.initial_normals(p, k=500)), "k=2**70 did not give the normals of k=N"
+    with pytest.raises(ValueError, match="flip_margin must be in"):
+        oc.refine_normals_array(p, flip_margin=10 ** 400)
