@@ -330,7 +330,7 @@ def _train(a) -> int:
             val_names = training.default_val_names(names_all)
     train_names = [n for n in names_all if n not in set(val_names)] if names_all else None
     common = dict(variants=variants, n_points=a.points, seed=a.seed, cache_dir=a.cache, init_signs=a.init_signs,
-                  targets=a.targets)
+                  targets=a.targets, init_selector=a.init_selector)
     clouds = training.load_training_clouds(a.data, names=train_names, **common)
     if a.data.startswith("pcpnet:") and val_names:
         clouds = [c for c in clouds if c.name.split("/")[0] not in set(val_names)]
@@ -346,7 +346,7 @@ def _train(a) -> int:
     st = training.TrainSettings(config=a.config, steps=a.steps, batch_size=a.batch_size, lr=a.lr, seed=a.seed,
                                 checkpoint_minutes=a.checkpoint_minutes, val_every=a.val_every,
                                 val_queries=a.val_queries, device=a.device, init_signs=a.init_signs,
-                                targets=a.targets, init_from=a.init_from)
+                                targets=a.targets, init_from=a.init_from, init_selector=a.init_selector)
     print(f"training {a.config} on {len(clouds)} clouds, validating on {len(val)} "
           f"({', '.join(val_names) or 'none'}); settings {asdict(st)}", flush=True)
     res = training.train(clouds, a.out, st, val_clouds=val, resume=a.resume, max_minutes=a.max_minutes)
@@ -357,7 +357,7 @@ def _train(a) -> int:
 def _ship_model(a) -> int:
     from .net.ship import ship_run
 
-    target = ship_run(a.run, a.dest, name=a.name)
+    target = ship_run(a.run, a.dest, name=a.name, selectors_from=a.selectors_from or None)
     card = "README.md" if a.name == "default" else f"README_{a.name}.md"
     print(f"shipped {target}, card {target.parent / card}")
     return 0
@@ -549,7 +549,10 @@ def _parser() -> argparse.ArgumentParser:
     t.add_argument("--scan-points", type=int, default=50_000, help="points per virtual scan at most")
     t.add_argument("--init-from", default="",
                    help="fine-tune: start a fresh run from these weights (.safetensors of the same --config, "
-                        "up to its name and patch_span)")
+                        "up to its name, patch_span and scale selectors, whose tensors are not taken)")
+    t.add_argument("--init-selector", default="",
+                   help="train on the initial normals after this model's scale selector (a weights file or "
+                        "'default'), as inference feeds the network; protocol clouds only")
     t.set_defaults(func=_train)
     sm = sub.add_parser("ship-model", help="copy a finished training run's weights into the package, with a card")
     sm.add_argument("run", help="training output folder (holds model.safetensors, log.jsonl, COMMAND)")
@@ -557,6 +560,9 @@ def _parser() -> argparse.ArgumentParser:
     sm.add_argument("--name", default="default",
                     help="which shipped model the run becomes, a name in ocmg_o3d.refine.SHIPPED_MODELS "
                          "(default: the default model)")
+    sm.add_argument("--selectors-from", default="",
+                    help="a weights file or shipped model name whose scale selectors join the run's network "
+                         "(for a run trained with --init-selector)")
     sm.set_defaults(func=_ship_model)
     g = sub.add_parser("gallery", help="render result pictures headless (OffscreenRenderer)")
     g.add_argument("--out", default="gallery")

@@ -6,7 +6,7 @@ import pytest
 import torch
 
 from ocmg_o3d.net import losses, training
-from ocmg_o3d.net.checkpoint import load_weights, save_checkpoint
+from ocmg_o3d.net.checkpoint import load_weights, save_checkpoint, save_weights
 from ocmg_o3d.net.network import ADDED_KEYS, CPU, CPU_P2P_RES, CPU_P2P_RES_NOAUG, OCMGNet, config_from_dict
 
 
@@ -107,7 +107,7 @@ def test_checkpoint_older_than_the_switches_resumes(tmp_path, analytic_clouds):
     part = training.train(clouds, tmp_path, st, progress=False, max_steps=2)
     assert part["step"] == 2
     ck = torch.load(tmp_path / "checkpoint.pt", weights_only=False)
-    for k in ("init_signs", "targets"):
+    for k in ("init_signs", "targets", "init_selector"):
         del ck["settings"][k]
     save_checkpoint(tmp_path / "checkpoint.pt", **ck)
     rest = training.train(clouds, tmp_path, st, progress=False, resume=True)
@@ -116,6 +116,40 @@ def test_checkpoint_older_than_the_switches_resumes(tmp_path, analytic_clouds):
     with pytest.raises(ValueError, match="other settings"):
         training.train(clouds, tmp_path, other, progress=False, resume=True)
     assert json.loads((tmp_path / "model.json").read_text())["settings"]["targets"] == "cnd"
+
+
+def test_init_selector_feeds_the_network_what_inference_feeds_it(tmp_path):
+    """``init_selector``: each training cloud's initial normals go through that model's scale selector,
+    exactly as :func:`ocmg_o3d.refine_normals` does before the network (same signs), cached; clouds below the
+    selector's ``MIN_POINTS`` keep them, as at inference; a model without a selector is named."""
+    from ocmg_o3d.eval import protocol
+    from ocmg_o3d.net.scales import MIN_POINTS, select_scales
+    from ocmg_o3d.refine import _resolve_model
+
+    common = dict(variants=("med",), seed=3, names=["sphere_analytic"], progress=False)
+    plain = training.load_training_clouds("analytic", n_points=MIN_POINTS, cache_dir=tmp_path, **common)[0]
+    sel = training.load_training_clouds("analytic", n_points=MIN_POINTS, cache_dir=tmp_path,
+                                        init_selector="default", **common)[0]
+    s = next(protocol.make_variants("sphere_analytic", ("med",), n_points=MIN_POINTS, seed=3))
+    from ocmg_o3d.net.patches import prepared_cloud
+
+    c = prepared_cloud(s.points, plain.init)  # what refine_normals hands the selector
+    want = select_scales(c.points, c.init, _resolve_model(None).scale_selector, seed=3, tree=c.tree)
+    assert np.array_equal(sel.init, want), "the training cloud's normals are not the selector's output"
+    moved = float(np.degrees(np.arccos(np.clip(np.einsum("ij,ij->i", sel.init, plain.init), -1, 1))).mean())
+    assert moved > 0.1, f"the selector moved the normals by {moved:.3f} deg on average; expected a change"
+    assert np.all(np.einsum("ij,ij->i", sel.init, plain.init) > 0), "the selector changed a sign"
+    assert len(list(tmp_path.glob("sphere_analytic_med_*.npy"))) == 2  # initial normals and the selector's
+    again = training.load_training_clouds("analytic", n_points=MIN_POINTS, cache_dir=tmp_path,
+                                          init_selector="default", **common)[0]
+    assert np.array_equal(again.init, sel.init), "the cached selector output differs"
+    small = [training.load_training_clouds("analytic", n_points=1500, init_selector=m, **common)[0]
+             for m in ("", "default")]
+    assert np.array_equal(small[0].init, small[1].init), f"a cloud under {MIN_POINTS} points was changed"
+    bare = tmp_path / "bare.safetensors"
+    save_weights(OCMGNet(CPU), bare)
+    with pytest.raises(ValueError, match="has no scale selector"):
+        training.load_training_clouds("analytic", n_points=1500, init_selector=str(bare), **common)
 
 
 def _ablations_script():

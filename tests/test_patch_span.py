@@ -1,4 +1,5 @@
 """Patches whose footprint follows the noise: ``OCMGConfig.patch_span`` (issue 16, deliverable 1)."""
+import json
 from dataclasses import replace
 
 import numpy as np
@@ -95,7 +96,55 @@ def test_fine_tune_may_change_only_name_and_span(tmp_path):
     torch.manual_seed(0)
     path = tmp_path / "plain.safetensors"
     save_weights(OCMGNet(CPU_P2P_RES), path)
-    net = training._fine_tune_start(path, CPU_P2P_RES_SPAN)
-    assert net.config == CPU_P2P_RES  # the weights file's own config; the run builds CPU_P2P_RES_SPAN
-    with pytest.raises(ValueError, match="in more than its name and patch_span"):
+    plain = OCMGNet(CPU_P2P_RES)
+    plain.load_state_dict(training._fine_tune_start(path, CPU_P2P_RES_SPAN), strict=True)  # the run's tensors
+    with pytest.raises(ValueError, match="in more than its name, patch_span and scale selectors"):
         training._fine_tune_start(path, replace(CPU_P2P_RES_SPAN, n_sample=64))
+
+
+def test_fine_tune_from_a_model_with_selectors_takes_its_network_only(tmp_path):
+    """The shipped model carries two scale selectors; a fine-tune of its network starts from the network's
+    tensors, equal to the file's, and leaves the selectors' out."""
+    torch.manual_seed(0)
+    full = OCMGNet(replace(CPU_P2P_RES, scale_hidden=16, scale_members=2, scan_scale_members=1))
+    path = tmp_path / "with_selectors.safetensors"
+    save_weights(full, path)
+    state = training._fine_tune_start(path, CPU_P2P_RES)
+    assert not [k for k in state if "scale_selector" in k], "selector tensors were passed to the network"
+    net = OCMGNet(CPU_P2P_RES)
+    net.load_state_dict(state, strict=True)
+    ref = full.state_dict()
+    worst = max(float((v - ref[k]).abs().max()) for k, v in net.state_dict().items())
+    assert worst == 0.0, f"the network's tensors differ from the file's by {worst:.2e}"
+
+
+def test_selectors_are_attached_unchanged_to_a_fine_tuned_network(tmp_path):
+    """``attach_selectors``: the run's network tensors and the source's selector tensors, bit for bit, in a
+    file that loads strictly; a source without selectors or with another network is named."""
+    from ocmg_o3d.net.checkpoint import load_weights
+    from ocmg_o3d.net.ship import attach_selectors
+
+    torch.manual_seed(0)
+    src = tmp_path / "src.safetensors"
+    full = OCMGNet(replace(CPU_P2P_RES, scale_hidden=16, scale_members=2, scan_scale_members=1))
+    save_weights(full, src, extra={"scale_selector": {"command": "x"}, "settings": {"seed": 0}})
+    run = tmp_path / "run.safetensors"
+    tuned = OCMGNet(CPU_P2P_RES)
+    save_weights(tuned, run, extra={"settings": {"seed": 1}})
+    out = tmp_path / "out.safetensors"
+    attach_selectors(run, src, out)
+    got = load_weights(out)
+    assert got.config == full.config
+    ref_net, ref_sel = tuned.state_dict(), full.state_dict()
+    for k, v in got.state_dict().items():
+        want = ref_sel[k] if "scale_selector" in k else ref_net[k]
+        assert torch.equal(v, want), f"tensor {k} was not copied unchanged"
+    meta = json.loads(out.with_suffix(".json").read_text())
+    assert meta["settings"] == {"seed": 1} and meta["scale_selector"] == {"command": "x"}
+    assert meta["selectors_from"] == "src.safetensors"
+    with pytest.raises(ValueError, match="has no scale selector"):
+        attach_selectors(run, run, tmp_path / "x.safetensors")
+    other = tmp_path / "other.safetensors"
+    save_weights(OCMGNet(replace(CPU_P2P_RES, n_sample=64)), other)
+    with pytest.raises(ValueError, match="differ in more than"):
+        attach_selectors(other, src, tmp_path / "y.safetensors")

@@ -17,10 +17,67 @@ from datetime import datetime, timezone
 from pathlib import Path
 
 
-__all__ = ["ship_run"]
+__all__ = ["ship_run", "attach_selectors"]
 
 
-def ship_run(run: str | Path, dest: str | Path | None = None, *, name: str = "default") -> Path:
+def attach_selectors(weights: str | Path, source: str | Path, out: str | Path) -> str:
+    """Write ``out``: the network of ``weights`` with the scale selectors of ``source``.
+
+    A network fine-tuned on the selector's output (``ocmg-o3d train --init-selector``) is trained without the
+    selectors' tensors; this puts them back, unchanged, so that the file runs as the shipped model does.
+
+    Parameters
+    ----------
+    weights : str or Path
+        A weights file (``.safetensors`` with its ``.sha256``) whose network is kept.
+    source : str or Path
+        A weights file or shipped model name whose ``scale_selector`` (and ``scan_scale_selector``, if any)
+        are copied. Its network must have the same config up to ``name`` and ``patch_span``.
+    out : str or Path
+        The ``.safetensors`` to write (with ``.json`` and ``.sha256``); may be ``source`` itself.
+
+    Returns
+    -------
+    str
+        The sha256 of ``out``.
+    """
+    import json as _json
+    from dataclasses import replace
+
+    from safetensors import safe_open
+
+    from ..refine import SHIPPED_MODELS, shipped_weights_path
+    from .checkpoint import load_weights, save_weights, sha256_of
+    from .network import OCMGNet
+
+    src_path = shipped_weights_path(str(source)) if str(source) in SHIPPED_MODELS else Path(source)
+    net, sel = load_weights(weights), load_weights(src_path)
+    if sel.scale_selector is None:
+        raise ValueError(f"{src_path.name} has no scale selector to attach")
+    fields = ("scale_hidden", "scale_steps", "scale_context", "scale_members", "scan_scale_members")
+    if net.scale_selector is not None:
+        raise ValueError(f"{Path(weights).name} already has a scale selector")
+    if replace(sel.config, name=net.config.name, patch_span=net.config.patch_span,
+               **{f: getattr(net.config, f) for f in fields}) != net.config:
+        raise ValueError(f"the networks of {Path(weights).name} ({net.config.name!r}) and {src_path.name} "
+                         f"({sel.config.name!r}) differ in more than their name and patch_span")
+    new = OCMGNet(replace(net.config, **{f: getattr(sel.config, f) for f in fields}))
+    state = {k: v for k, v in sel.state_dict().items() if k.startswith(("scale_selector.", "scan_scale_selector."))}
+    state.update(net.state_dict())
+    new.load_state_dict(state, strict=True)
+
+    def extra_of(path):
+        with safe_open(str(path), "pt") as fh:
+            return _json.loads((fh.metadata() or {}).get("extra", "{}"))
+
+    kept = extra_of(weights)
+    carried = {k: v for k, v in extra_of(src_path).items() if k in ("scale_selector", "scan_scale_selector")}
+    extra = {**kept, **carried, "selectors_from": src_path.name, "selectors_from_sha256": sha256_of(src_path)}
+    return save_weights(new, out, extra=extra)
+
+
+def ship_run(run: str | Path, dest: str | Path | None = None, *, name: str = "default",
+             selectors_from: str | None = None) -> Path:
     """Copy ``RUN/model.safetensors`` (+ ``.json``) into ``dest`` as the shipped weights and write the card.
 
     Parameters
@@ -32,6 +89,10 @@ def ship_run(run: str | Path, dest: str | Path | None = None, *, name: str = "de
     name : str, default "default"
         Which shipped model (:data:`ocmg_o3d.refine.SHIPPED_MODELS`) the run becomes; its card is
         ``README.md`` for ``default``, ``README_<name>.md`` otherwise.
+    selectors_from : str, optional
+        A weights file or shipped model name whose scale selectors join the run's network
+        (:func:`attach_selectors`; for a run trained with ``--init-selector``); read before the target is
+        written, so it may be the model being replaced.
 
     Returns
     -------
@@ -49,10 +110,13 @@ def ship_run(run: str | Path, dest: str | Path | None = None, *, name: str = "de
     net = load_weights(src)
     dest.mkdir(parents=True, exist_ok=True)
     target = dest / SHIPPED_MODELS[name]
-    shutil.copyfile(src, target)
-    shutil.copyfile(src.with_suffix(".json"), target.with_suffix(".json"))
-    digest = sha256_of(target)
-    target.with_suffix(".sha256").write_text(f"{digest}  {target.name}\n")
+    if selectors_from:
+        digest = attach_selectors(src, selectors_from, target)
+    else:
+        shutil.copyfile(src, target)
+        shutil.copyfile(src.with_suffix(".json"), target.with_suffix(".json"))
+        digest = sha256_of(target)
+        target.with_suffix(".sha256").write_text(f"{digest}  {target.name}\n")
     load_weights(target)  # the shipped copy loads strictly too
 
     meta = json.loads(src.with_suffix(".json").read_text())
@@ -74,6 +138,10 @@ def ship_run(run: str | Path, dest: str | Path | None = None, *, name: str = "de
            if "--scan-" in command else "")
         + "; validation on the held-apart train shapes named in the log), never on the test split;",
     ]
+    if selectors_from:
+        full = json.loads(target.with_suffix(".json").read_text())
+        lines.append(f"- its scale selectors copied unchanged from `{full['selectors_from']}` (sha256 "
+                     f"`{full['selectors_from_sha256']}`; `ocmg-o3d ship-model --selectors-from`);")
     init_from = meta.get("settings", {}).get("init_from")
     if init_from:
         lines.append(f"- fine-tuned from `{init_from}` (sha256 `{meta.get('init_from_sha256', 'not recorded')}`);")
@@ -84,7 +152,8 @@ def ship_run(run: str | Path, dest: str | Path | None = None, *, name: str = "de
         "",
         "```bash",
         command,
-        "ocmg-o3d ship-model " + str(run) + ("" if name == "default" else f" --name {name}"),
+        "ocmg-o3d ship-model " + str(run) + ("" if name == "default" else f" --name {name}")
+        + (f" --selectors-from {selectors_from}" if selectors_from else ""),
         "```",
         "",
         "Settings: `" + json.dumps(meta.get("settings", {}), sort_keys=True) + "`",

@@ -60,7 +60,15 @@ class TrainSettings:
     init_from : str
         Fine-tune: a weights file (``.safetensors`` with its ``.sha256``) of
         the same config (up to its name and ``patch_span``) that a fresh run starts from; ``""`` starts from
-        random weights. A resumed run continues from its checkpoint.
+        random weights. A resumed run continues from its checkpoint. A file
+        that also carries scale selectors (the shipped model) gives its
+        network's tensors only.
+    init_selector : str
+        Train on what the network sees at inference: each cloud's initial
+        normals replaced by the scale selector of this weights file or
+        shipped model name (:func:`ocmg_o3d.net.scales.select_scales`,
+        applied by :func:`load_training_clouds`); ``""``: the initial normals
+        as they are.
     """
 
     config: str = "cpu"
@@ -77,6 +85,7 @@ class TrainSettings:
     init_signs: str = "mst"
     targets: str = "cnd"
     init_from: str = ""
+    init_selector: str = ""
 
 
 #: Values of the :class:`TrainSettings` ablation fields.
@@ -88,10 +97,11 @@ def recorded_settings(stored: dict) -> dict:
     """Settings as recorded in a checkpoint or weights record, with keys added later filled by their defaults.
 
     Records older than the ablation switches lack ``init_signs`` and ``targets`` (and older than
-    fine-tuning, ``init_from``); they were trained with :class:`TrainSettings`' defaults.
+    fine-tuning, ``init_from``; older than ``init_selector``, that); they were trained with
+    :class:`TrainSettings`' defaults.
     """
     return {"init_signs": TrainSettings.init_signs, "targets": TrainSettings.targets,
-            "init_from": TrainSettings.init_from, **stored}
+            "init_from": TrainSettings.init_from, "init_selector": TrainSettings.init_selector, **stored}
 
 
 def random_signs(normals: np.ndarray, name: str, seed: int) -> np.ndarray:
@@ -111,7 +121,8 @@ def _cache_key(*parts) -> str:
 
 def load_training_clouds(source: str, *, variants: Sequence[str], n_points: int, seed: int,
                          names: Sequence[str] | None = None, cache_dir=None, progress: bool = True,
-                         init_signs: str = "mst", targets: str = "cnd", init_sign_repair: bool = False):
+                         init_signs: str = "mst", targets: str = "cnd", init_sign_repair: bool = False,
+                         init_selector: str = ""):
     """Protocol clouds with initial normals and CND-modified targets, as :class:`PreparedCloud`.
 
     Parameters
@@ -133,6 +144,10 @@ def load_training_clouds(source: str, *, variants: Sequence[str], n_points: int,
         ``sign_repair`` of :func:`ocmg_o3d.estimate_initial_normals`. The
         default is the initialiser the shipped model was trained with, which
         predates the sign repair.
+    init_selector : str, default ""
+        A weights file or shipped model name whose scale selector replaces
+        each cloud's initial normals (:class:`TrainSettings`); cached in
+        ``cache_dir`` too, keyed by the file's sha256.
     """
     if init_signs not in INIT_SIGNS:
         raise ValueError(f"init_signs must be one of {INIT_SIGNS}; got {init_signs!r}")
@@ -154,6 +169,7 @@ def load_training_clouds(source: str, *, variants: Sequence[str], n_points: int,
         shapes = protocol.list_shapes(source, names=names)
         it = (s for shp in shapes for s in protocol.make_variants(shp, variants, n_points=n_points, seed=seed))
         total = len(shapes) * len(variants)
+    selector = _Selector(init_selector) if init_selector else None
     clouds = []
     for s in tqdm(it, total=total, desc="initial normals", disable=not progress):
         init = cached_initial_normals(s, seed=seed, cache_dir=cache_dir, sign_repair=init_sign_repair)
@@ -164,6 +180,8 @@ def load_training_clouds(source: str, *, variants: Sequence[str], n_points: int,
             c = prepare_cloud(s.points, init, target=s.normals, name=name)
         else:
             c = prepare_cloud(s.points, init, clean_points=s.clean_points, clean_normals=s.clean_normals, name=name)
+        if selector is not None:  # on the recentred cloud, as refine_normals runs it
+            c.init = selector.normals(s, c, seed=seed, cache_dir=cache_dir)
         clouds.append(c)
     return clouds
 
@@ -200,6 +218,39 @@ def cached_initial_normals(sample, *, seed: int, cache_dir=None, sign_repair: bo
         path.parent.mkdir(parents=True, exist_ok=True)
         np.save(path, init)
     return init
+
+
+class _Selector:
+    """The scale selector of a weights file or shipped model name, applied to training clouds (cached)."""
+
+    def __init__(self, model: str):
+        from ..refine import SHIPPED_MODELS, _resolve_model, shipped_weights_path
+        from .checkpoint import sha256_of
+
+        path = shipped_weights_path(model) if model in SHIPPED_MODELS else Path(model)
+        self.net = _resolve_model(path)
+        if self.net.scale_selector is None:
+            raise ValueError(f"init_selector {model!r} has no scale selector (config scale_hidden 0)")
+        self.digest = sha256_of(path)
+
+    def normals(self, sample, cloud, *, seed: int, cache_dir=None) -> np.ndarray:
+        """The selector's normals of ``cloud`` (a :class:`PreparedCloud` of protocol ``sample``)."""
+        from .scales import MIN_POINTS, select_scales
+
+        if len(cloud.points) < MIN_POINTS:  # inference keeps the initial normals there too
+            return cloud.init
+        path = None
+        if cache_dir is not None:
+            key = _cache_key("selected-centred", sample.shape, sample.variant, len(sample.points), seed,
+                             float(sample.points[:8].sum()), float(cloud.init[:8].sum()), self.digest)
+            path = Path(cache_dir) / f"{sample.shape}_{sample.variant}_{key}.npy"
+            if path.is_file():
+                return np.load(path)
+        out = select_scales(cloud.points, cloud.init, self.net.scale_selector, seed=seed, tree=cloud.tree)
+        if path is not None:
+            path.parent.mkdir(parents=True, exist_ok=True)
+            np.save(path, out)
+        return out
 
 
 def load_scan_clouds(source: str, *, views: int = 3, merged: int = 1, merged_views: int = 3,
@@ -314,18 +365,25 @@ def _dilated(clouds, cfg) -> list:
     return [with_dilation(c, patch_dilation(c.points, cfg.n_patch, cfg.patch_span)) for c in clouds]
 
 
-def _fine_tune_start(path, cfg):
-    """The network of weights file ``path`` for fine-tuning as ``cfg``: the stored config may differ from
-    ``cfg`` only in the fields that leave the weights' meaning intact (``name``, ``patch_span``)."""
+#: config fields of the scale selectors, which a fine-tuned network does not take from its start
+_SELECTOR_FIELDS = ("scale_hidden", "scale_steps", "scale_context", "scale_members", "scan_scale_members")
+
+
+def _fine_tune_start(path, cfg) -> dict:
+    """The network tensors of weights file ``path`` for fine-tuning as ``cfg``: the stored config may differ
+    from ``cfg`` only in the fields that leave the weights' meaning intact (``name``, ``patch_span``) and in
+    its scale selectors, whose tensors are left out."""
     from dataclasses import replace
 
     from .checkpoint import load_weights
 
     net = load_weights(path)
-    if replace(net.config, name=cfg.name, patch_span=cfg.patch_span) != cfg:
+    same = replace(net.config, name=cfg.name, patch_span=cfg.patch_span,
+                   **{f: getattr(cfg, f) for f in _SELECTOR_FIELDS})
+    if same != cfg:
         raise ValueError(f"{Path(path).name} holds config {net.config.name!r}, which differs from {cfg.name!r} "
-                         "in more than its name and patch_span")
-    return net
+                         "in more than its name, patch_span and scale selectors")
+    return {k: v for k, v in net.state_dict().items() if not k.startswith(("scale_selector.", "scan_scale_selector."))}
 
 
 def _lr_lambda(total: int):
@@ -419,7 +477,7 @@ def train(clouds, out_dir, settings: TrainSettings, *, val_clouds=(), resume: bo
     ck_path = out / "checkpoint.pt"
     resuming = resume and ck_path.is_file()
     if settings.init_from and not resuming:
-        net.load_state_dict(_fine_tune_start(settings.init_from, cfg).state_dict())
+        net.load_state_dict(_fine_tune_start(settings.init_from, cfg))
     if resuming:
         ck = load_checkpoint(ck_path, config=cfg)
         ck["settings"] = recorded_settings(ck["settings"])
@@ -483,5 +541,11 @@ def train(clouds, out_dir, settings: TrainSettings, *, val_clouds=(), resume: bo
             from .checkpoint import sha256_of
 
             extra["init_from_sha256"] = sha256_of(settings.init_from)
+        if settings.init_selector:
+            from ..refine import SHIPPED_MODELS, shipped_weights_path
+            from .checkpoint import sha256_of
+
+            sel = settings.init_selector
+            extra["init_selector_sha256"] = sha256_of(shipped_weights_path(sel) if sel in SHIPPED_MODELS else sel)
         save_weights(net.cpu(), out / "model.safetensors", extra=extra)
     return result
