@@ -48,13 +48,13 @@ def attach_selectors(weights: str | Path, source: str | Path, out: str | Path) -
 
     from ..refine import SHIPPED_MODELS, shipped_weights_path
     from .checkpoint import load_weights, save_weights, sha256_of
+    from .network import SELECTOR_FIELDS as fields
     from .network import OCMGNet
 
     src_path = shipped_weights_path(str(source)) if str(source) in SHIPPED_MODELS else Path(source)
     net, sel = load_weights(weights), load_weights(src_path)
     if sel.scale_selector is None:
         raise ValueError(f"{src_path.name} has no scale selector to attach")
-    fields = ("scale_hidden", "scale_steps", "scale_context", "scale_members", "scan_scale_members")
     if net.scale_selector is not None:
         raise ValueError(f"{Path(weights).name} already has a scale selector")
     if replace(sel.config, name=net.config.name, patch_span=net.config.patch_span,

@@ -365,10 +365,6 @@ def _dilated(clouds, cfg) -> list:
     return [with_dilation(c, patch_dilation(c.points, cfg.n_patch, cfg.patch_span)) for c in clouds]
 
 
-#: config fields of the scale selectors, which a fine-tuned network does not take from its start
-_SELECTOR_FIELDS = ("scale_hidden", "scale_steps", "scale_context", "scale_members", "scan_scale_members")
-
-
 def _fine_tune_start(path, cfg) -> dict:
     """The network tensors of weights file ``path`` for fine-tuning as ``cfg``: the stored config may differ
     from ``cfg`` only in the fields that leave the weights' meaning intact (``name``, ``patch_span``) and in
@@ -376,10 +372,11 @@ def _fine_tune_start(path, cfg) -> dict:
     from dataclasses import replace
 
     from .checkpoint import load_weights
+    from .network import SELECTOR_FIELDS
 
     net = load_weights(path)
     same = replace(net.config, name=cfg.name, patch_span=cfg.patch_span,
-                   **{f: getattr(cfg, f) for f in _SELECTOR_FIELDS})
+                   **{f: getattr(cfg, f) for f in SELECTOR_FIELDS})
     if same != cfg:
         raise ValueError(f"{Path(path).name} holds config {net.config.name!r}, which differs from {cfg.name!r} "
                          "in more than its name, patch_span and scale selectors")
