@@ -6,6 +6,8 @@
         --out out/vp1.json
     python scripts/validate_pipeline.py --merge out/vp0.json,out/vp1.json
 
+(``--merge`` also joins runs of other models on the same clouds.)
+
 For every cloud (the protocol's variants of each shape, 100K points, seed 0)
 the default initialiser runs once (:func:`ocmg_o3d.estimate_initial_normals`,
 its Poisson check and sign repair on); every model then refines those normals
@@ -69,6 +71,21 @@ def _run(a) -> list[dict]:
     return rows
 
 
+def _joined(rows: list[dict]) -> list[dict]:
+    """Rows of several runs, one per cloud: runs of other models on the same cloud are joined (their
+    ``init`` and ``selector`` cells must agree: the same cloud and initialiser)."""
+    out: dict = {}
+    for r in rows:
+        key = (r["shape"], r["variant"])
+        if key in out:
+            for c in ("init", "selector"):
+                if abs(out[key][c] - r[c]) > 1e-9:
+                    raise SystemExit(f"{key}: {c} is {out[key][c]} in one file and {r[c]} in another")
+            r = {**out[key], **r, "seconds": out[key]["seconds"] + r["seconds"]}
+        out[key] = r
+    return list(out.values())
+
+
 def _table(rows: list[dict], variants: list[str]) -> str:
     import numpy as np
 
@@ -98,7 +115,7 @@ def main(argv=None) -> int:
     ap.add_argument("--no-progress", action="store_true")
     a = ap.parse_args(argv)
     if a.merge:
-        rows = [r for f in a.merge.split(",") for r in json.loads(Path(f).read_text())]
+        rows = _joined([r for f in a.merge.split(",") for r in json.loads(Path(f).read_text())])
     else:
         warnings.simplefilter("ignore")  # open shapes warn that their global sign is a guess; unoriented here
         rows = _run(a)

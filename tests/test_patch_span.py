@@ -142,6 +142,16 @@ def test_selectors_are_attached_unchanged_to_a_fine_tuned_network(tmp_path):
     meta = json.loads(out.with_suffix(".json").read_text())
     assert meta["settings"] == {"seed": 1} and meta["scale_selector"] == {"command": "x"}
     assert meta["selectors_from"] == "src.safetensors"
+    from ocmg_o3d.net.ship import ship_run
+
+    folder = tmp_path / "runfolder"
+    save_weights(tuned, folder / "model.safetensors", extra={"settings": {"seed": 1}})
+    (folder / "log.jsonl").write_text('{"step": 1, "val_rmse_net_u": 1.0, "val_rmse_net_o": 2.0, '
+                                      '"val_rmse_init_u": 3.0, "val_rmse_init_o": 4.0}\n')
+    (folder / "COMMAND").write_text("ocmg-o3d train --init-selector default\n")
+    shipped = load_weights(ship_run(folder, tmp_path / "dest", selectors_from=str(src)))
+    assert shipped.config == full.config and shipped.scan_scale_selector is not None
+    assert "--selectors-from" in (tmp_path / "dest" / "README.md").read_text()
     with pytest.raises(ValueError, match="has no scale selector"):
         attach_selectors(run, run, tmp_path / "x.safetensors")
     other = tmp_path / "other.safetensors"
