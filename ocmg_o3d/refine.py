@@ -34,6 +34,11 @@ def shipped_weights_path(name: str = "default") -> Path:
     return Path(__file__).resolve().parent / "weights" / SHIPPED_MODELS[name]
 
 
+def weights_file(model: str | Path) -> Path:
+    """The weights file of a shipped model name (:data:`SHIPPED_MODELS`) or of a path."""
+    return shipped_weights_path(str(model)) if str(model) in SHIPPED_MODELS else Path(model)
+
+
 def _resolve_model(model):
     from .net.checkpoint import load_weights
     from .net.network import OCMGNet

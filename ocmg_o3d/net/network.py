@@ -23,7 +23,7 @@ from .local_features import LocalFeatureExtraction, MultiScaleLocalFeatures
 from .qstn import QSTN
 from .scales import ScaleSelector, n_scales
 
-__all__ = ["ADDED_KEYS", "SELECTOR_FIELDS", "OCMGConfig", "PAPER", "CPU", "CPU_P2P", "CPU_P2P_RES", "CPU_P2P_RES_NOAUG",
+__all__ = ["ADDED_KEYS", "SELECTOR_FIELDS", "SELECTOR_PREFIXES", "OCMGConfig", "PAPER", "CPU", "CPU_P2P", "CPU_P2P_RES", "CPU_P2P_RES_NOAUG",
            "CPU_P2P_RES_SPAN", "CONFIGS", "OCMGNet", "config_from_dict", "count_parameters"]
 
 
@@ -106,6 +106,8 @@ ADDED_KEYS = {"sign_augment": True, "patch_span": 0.0, "scale_hidden": 0, "scale
 
 #: The config fields of the scale selectors (the network's own tensors do not depend on them).
 SELECTOR_FIELDS = ("scale_hidden", "scale_steps", "scale_context", "scale_members", "scan_scale_members")
+#: The state-dict key prefixes of the scale selectors' tensors.
+SELECTOR_PREFIXES = ("scale_selector.", "scan_scale_selector.")
 
 
 def config_from_dict(d: dict) -> OCMGConfig:

@@ -46,12 +46,12 @@ def attach_selectors(weights: str | Path, source: str | Path, out: str | Path) -
 
     from safetensors import safe_open
 
-    from ..refine import SHIPPED_MODELS, shipped_weights_path
+    from ..refine import weights_file
     from .checkpoint import load_weights, save_weights, sha256_of
     from .network import SELECTOR_FIELDS as fields
-    from .network import OCMGNet
+    from .network import SELECTOR_PREFIXES, OCMGNet
 
-    src_path = shipped_weights_path(str(source)) if str(source) in SHIPPED_MODELS else Path(source)
+    src_path = weights_file(source)
     net, sel = load_weights(weights), load_weights(src_path)
     if sel.scale_selector is None:
         raise ValueError(f"{src_path.name} has no scale selector to attach")
@@ -62,7 +62,7 @@ def attach_selectors(weights: str | Path, source: str | Path, out: str | Path) -
         raise ValueError(f"the networks of {Path(weights).name} ({net.config.name!r}) and {src_path.name} "
                          f"({sel.config.name!r}) differ in more than their name and patch_span")
     new = OCMGNet(replace(net.config, **{f: getattr(sel.config, f) for f in fields}))
-    state = {k: v for k, v in sel.state_dict().items() if k.startswith(("scale_selector.", "scan_scale_selector."))}
+    state = {k: v for k, v in sel.state_dict().items() if k.startswith(SELECTOR_PREFIXES)}
     state.update(net.state_dict())
     new.load_state_dict(state, strict=True)
 

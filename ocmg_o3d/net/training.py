@@ -224,10 +224,10 @@ class _Selector:
     """The scale selector of a weights file or shipped model name, applied to training clouds (cached)."""
 
     def __init__(self, model: str):
-        from ..refine import SHIPPED_MODELS, _resolve_model, shipped_weights_path
+        from ..refine import _resolve_model, weights_file
         from .checkpoint import sha256_of
 
-        path = shipped_weights_path(model) if model in SHIPPED_MODELS else Path(model)
+        path = weights_file(model)
         self.net = _resolve_model(path)
         if self.net.scale_selector is None:
             raise ValueError(f"init_selector {model!r} has no scale selector (config scale_hidden 0)")
@@ -372,7 +372,7 @@ def _fine_tune_start(path, cfg) -> dict:
     from dataclasses import replace
 
     from .checkpoint import load_weights
-    from .network import SELECTOR_FIELDS
+    from .network import SELECTOR_FIELDS, SELECTOR_PREFIXES
 
     net = load_weights(path)
     same = replace(net.config, name=cfg.name, patch_span=cfg.patch_span,
@@ -380,7 +380,7 @@ def _fine_tune_start(path, cfg) -> dict:
     if same != cfg:
         raise ValueError(f"{Path(path).name} holds config {net.config.name!r}, which differs from {cfg.name!r} "
                          "in more than its name, patch_span and scale selectors")
-    return {k: v for k, v in net.state_dict().items() if not k.startswith(("scale_selector.", "scan_scale_selector."))}
+    return {k: v for k, v in net.state_dict().items() if not k.startswith(SELECTOR_PREFIXES)}
 
 
 def _lr_lambda(total: int):
@@ -539,10 +539,9 @@ def train(clouds, out_dir, settings: TrainSettings, *, val_clouds=(), resume: bo
 
             extra["init_from_sha256"] = sha256_of(settings.init_from)
         if settings.init_selector:
-            from ..refine import SHIPPED_MODELS, shipped_weights_path
+            from ..refine import weights_file
             from .checkpoint import sha256_of
 
-            sel = settings.init_selector
-            extra["init_selector_sha256"] = sha256_of(shipped_weights_path(sel) if sel in SHIPPED_MODELS else sel)
+            extra["init_selector_sha256"] = sha256_of(weights_file(settings.init_selector))
         save_weights(net.cpu(), out / "model.safetensors", extra=extra)
     return result
