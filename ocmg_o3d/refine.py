@@ -162,7 +162,8 @@ def refine_normals_array(points, *, viewpoint=None, init=None, model=None, mode:
     points : array_like, shape (N, 3)
     viewpoint : None, "up", Direction, array_like (3,) or (N, 3), optional
         Where the sensor was (:mod:`ocmg_o3d.viewpoint`). With one, every
-        output normal faces its sensor: the network refines the direction,
+        output normal faces its sensor: the model refines the direction
+        (with the default model, its scan selector alone: see ``model``),
         and a sign that would turn a normal away from the sensor that saw
         the point is not taken; the confidence then says how far from
         grazing the normal is (1 beyond 10 degrees). Without one, see
@@ -181,11 +182,15 @@ def refine_normals_array(points, *, viewpoint=None, init=None, model=None, mode:
         of 16 points to a wide smooth neighbourhood, on the same side
         (:mod:`ocmg_o3d.net.scales`), then refines that; on clouds (or
         tiles) of fewer than ``ocmg_o3d.net.scales.MIN_POINTS`` (20,000)
-        points it keeps the initial normals as they are. The default model
+        points it keeps the initial normals as they are (with a sensor at
+        every point, of fewer than ``MIN_SCAN_POINTS``, 5,000). The default model
         also has a second selector, trained with virtual depth scans in the
         mix (config ``scan_scale_members``); it decides instead at the points
         whose sensor is known (``viewpoint`` given, or a cloud stored in its
-        sensor's frame).
+        sensor's frame), and its normals are final there (config
+        ``scan_selector_final``; the network, trained on closed clouds, made
+        held-apart scans worse): a cloud whose every point has a sensor
+        does not run the network at all.
     mode : {"fast", "balanced", "accurate"}, default "fast"
         For a patch-to-patch model, how many query patches to run:
         ``fast`` spaces queries one kept-neighbourhood apart and drops those
@@ -390,14 +395,20 @@ def _refine_cloud(pts, init, net, mode, batch_size, seed, flip_margin, progress,
         check = poisson_signs and refined_check_due(oriented.info)  # never with a sensor: not "outward"
     cfg = net.config
     cloud = prepared_cloud(pts, init)
+    final = None  # points whose scan selector's normal is final (config scan_selector_final)
     if getattr(net, "scale_selector", None) is not None:  # per-point scale choice first (same signs)
-        from .net.scales import MIN_POINTS, select_scales
+        from .net.scales import MIN_POINTS, MIN_SCAN_POINTS, select_scales
 
-        if len(pts) >= MIN_POINTS:
-            # points a sensor saw (a viewpoint, or the origin rule) take the selector trained with scans, if any
-            sensed = None if rays is None else rays.any(axis=1)
+        # points a sensor saw (a viewpoint, or the origin rule) take the selector trained with scans, if any
+        sensed = None if rays is None else rays.any(axis=1)
+        scan_only = cfg.scan_selector_final and sensed is not None and sensed.all()
+        if len(pts) >= (MIN_SCAN_POINTS if scan_only else MIN_POINTS):
             cloud.init = init = select_scales(cloud.points, init, net.scale_selector, seed=seed, tree=cloud.tree,
                                               scan_selector=getattr(net, "scan_scale_selector", None), sensed=sensed)
+            if cfg.scan_selector_final and sensed is not None and sensed.any() and not parts:
+                final = sensed
+                if final.all():  # nothing left for the network (every sign comes from a sensor)
+                    return _apply_sensor(init.copy(), np.zeros(len(pts)) if confidence else None, rays, guess)
     if cfg.patch_span:
         cloud = with_dilation(cloud, patch_dilation(cloud.points, cfg.n_patch, cfg.patch_span, seed=seed))
     n = len(pts)
@@ -504,6 +515,8 @@ def _refine_cloud(pts, init, net, mode, batch_size, seed, flip_margin, progress,
         return acc / norm[:, None], vote, conf_acc / wsum
     sign = np.where(vote < -flip_margin, -1.0, 1.0)
     normals = acc / norm[:, None] * sign[:, None]
+    if final is not None:  # the sensor gives these points' signs below
+        normals[final] = init[final]
     conf = np.clip(np.abs(vote), 0.0, 1.0) if confidence else None
     if check:
         from .poisson_check import refined_signs

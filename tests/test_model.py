@@ -21,8 +21,10 @@ def test_shipped_weights_load_strictly_and_hash_matches():
     recorded = path.with_suffix(".sha256").read_text().split()[0]
     assert sha256_of(path) == recorded
     # the network, its per-point scale selector (three members, with the neighbours' agreement features) and
-    # the second one for points whose sensor is known (three members trained with virtual scans in the mix)
-    shipped = replace(CPU_P2P_RES, scale_hidden=128, scale_context=16, scale_members=3, scan_scale_members=3)
+    # the second one for points whose sensor is known (three members trained with virtual scans in the mix),
+    # whose normals are final there (the network does not refine them: BENCHMARKS.md section 7)
+    shipped = replace(CPU_P2P_RES, scale_hidden=128, scale_context=16, scale_members=3, scan_scale_members=3,
+                      scan_selector_final=True)
     net = load_weights(path, config=shipped)  # strict: hash, config, every tensor
     assert net.config == shipped and net.scale_selector is not None and not net.training
     assert net.scan_scale_selector is not None and net.scan_scale_selector.members == 3

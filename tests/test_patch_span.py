@@ -158,3 +158,31 @@ def test_selectors_are_attached_unchanged_to_a_fine_tuned_network(tmp_path):
     save_weights(OCMGNet(replace(CPU_P2P_RES, n_sample=64)), other)
     with pytest.raises(ValueError, match="differ in more than"):
         attach_selectors(other, src, tmp_path / "y.safetensors")
+
+
+def test_reconfigure_keeps_every_tensor_and_refuses_a_config_that_changes_them(tmp_path):
+    """``reconfigure``: the same tensors, bit for bit, under the changed config, the source's hash recorded;
+    an unknown field, no change or a change that needs other tensors is named."""
+    from ocmg_o3d.net.checkpoint import load_weights, sha256_of
+    from ocmg_o3d.net.ship import reconfigure
+
+    torch.manual_seed(0)
+    src = tmp_path / "src.safetensors"
+    full = OCMGNet(replace(CPU_P2P_RES, scale_hidden=16, scale_members=2, scan_scale_members=1))
+    save_weights(full, src, extra={"settings": {"seed": 1}})
+    out = tmp_path / "out.safetensors"
+    reconfigure(src, out, scan_selector_final=True)
+    got = load_weights(out)
+    assert got.config == replace(full.config, scan_selector_final=True)
+    ref = full.state_dict()
+    for k, v in got.state_dict().items():
+        assert torch.equal(v, ref[k]), f"tensor {k} changed"
+    meta = json.loads(out.with_suffix(".json").read_text())
+    assert meta["settings"] == {"seed": 1}
+    assert meta["reconfigured"] == {"from_sha256": sha256_of(src), "changes": {"scan_selector_final": True}}
+    with pytest.raises(ValueError, match=r"\['n_points'\] are not config fields"):
+        reconfigure(src, out, n_points=3)
+    with pytest.raises(ValueError, match="need config fields to change"):
+        reconfigure(src, out)
+    with pytest.raises(ValueError, match="changes the tensors of src.safetensors"):
+        reconfigure(src, out, scale_members=3)

@@ -276,3 +276,65 @@ def test_a_scan_selector_takes_only_the_points_a_sensor_saw(tmp_path):
     assert not np.allclose(with_vp, refine_normals_array(p, viewpoint=sensors, model=plain_net, **kw)), \
         "a viewpoint did not bring in the scan selector"
     assert np.all(np.einsum("ij,ij->i", with_vp, sensors - p) > 0), "a normal turned away from its sensor"
+
+
+def test_a_final_scan_selector_replaces_the_network_where_a_sensor_saw(tmp_path, monkeypatch):
+    """``scan_selector_final``: points with a sensor get the scan selector's normal (facing the sensor), the
+    others the network's, bit for bit as without the flag; a cloud sensed everywhere never runs the network and
+    takes the selector from ``MIN_SCAN_POINTS``; files before the key mean ``False``."""
+    from ocmg_o3d.net.patches import prepared_cloud
+    from ocmg_o3d.net.scales import MIN_SCAN_POINTS
+    from ocmg_o3d.refine import _inference_net, _refine_cloud
+
+    cfg = replace(TINY, scan_scale_members=1, scan_selector_final=True)
+    old = {k: v for k, v in cfg.to_dict().items() if k != "scan_selector_final"}
+    assert config_from_dict(old).scan_selector_final is False and config_from_dict(cfg.to_dict()) == cfg
+    with pytest.raises(ValueError, match="scan_selector_final needs scan_scale_members"):
+        OCMGNet(replace(cfg, scan_scale_members=0))
+    torch.manual_seed(0)
+    net = OCMGNet(cfg).eval()
+    with torch.no_grad():
+        for w in net.scan_scale_selector.parameters():
+            w.add_(0.5 * torch.randn_like(w))
+    path = tmp_path / "final.safetensors"
+    save_weights(net, path)
+    net = load_weights(path)
+    assert net.config.scan_selector_final
+    not_final = OCMGNet(replace(cfg, scan_selector_final=False)).eval()
+    not_final.load_state_dict(net.state_dict(), strict=True)
+    p, g = _noisy_sphere(MIN_POINTS, 0.02, seed=31)
+    init = estimate_initial_normals(p, seed=0)
+    rays = p / np.linalg.norm(p, axis=1, keepdims=True)  # each point's sensor straight out from it
+    rays[len(p) // 3:] = 0.0  # a third sensed
+    sensed = rays.any(axis=1)
+    args = ("fast", 32, 0, 0.5, False)
+    got, _ = _refine_cloud(p, init, _inference_net(net), *args, rays=rays)
+    ref, _ = _refine_cloud(p, init, _inference_net(not_final), *args, rays=rays)
+    assert np.array_equal(got[~sensed], ref[~sensed]), "points without a sensor changed"
+    c = prepared_cloud(p, init)
+    sel = select_scales(c.points, init, net.scale_selector, tree=c.tree, scan_selector=net.scan_scale_selector,
+                        sensed=sensed)
+    gap = float(np.abs(got[sensed] - sel[sensed]).max())
+    assert gap < 1e-12, f"sensed points are {gap:.1e} off the scan selector's normals"
+    assert not np.allclose(got[sensed], ref[sensed]), "the network's normals equal the selector's: shows nothing"
+    assert np.all(np.einsum("ij,ij->i", got[sensed], rays[sensed]) > 0), "a normal turned away from its sensor"
+
+    def no_network(*a, **k):
+        raise AssertionError("the network ran on a cloud sensed everywhere")
+
+    monkeypatch.setattr(OCMGNet, "forward", no_network)
+    for n in (MIN_POINTS, MIN_SCAN_POINTS):
+        q, iq = p[:n], init[:n]
+        vp = 3.0 * q
+        out, conf = refine_normals_array(q, viewpoint=vp, init=iq, model=net)
+        c = prepared_cloud(q, iq)
+        want = select_scales(c.points, iq, net.scale_selector, tree=c.tree, scan_selector=net.scan_scale_selector,
+                             sensed=np.ones(n, bool))
+        want *= np.sign(np.einsum("ij,ij->i", want, vp - q))[:, None]
+        gap = float(np.abs(out - want).max())
+        assert gap < 1e-12, f"{n} points sensed everywhere: {gap:.1e} off the scan selector's normals"
+        assert not np.allclose(out, iq), f"{n} points: the selector did not run"
+        assert conf.shape == (n,) and np.all((conf >= 0) & (conf <= 1)), "confidence out of [0, 1]"
+    q = p[:MIN_SCAN_POINTS - 1]
+    with pytest.raises(AssertionError, match="the network ran"):  # below it the network runs, as before
+        refine_normals_array(q, viewpoint=3.0 * q, init=init[:len(q)], model=net)

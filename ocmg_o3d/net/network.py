@@ -60,7 +60,10 @@ class OCMGConfig:
     of the same sizes with that many members (trained with virtual depth-camera
     scans in the mix), used instead of the first for the points whose sensor is
     known (a viewpoint given, or a cloud stored in its sensor's frame); ``0``:
-    none, every point takes the first.
+    none, every point takes the first. ``scan_selector_final`` makes that second
+    selector's normals final: the network does not refine the points whose sensor
+    is known (a network trained on closed clouds that makes scans worse; needs
+    ``scan_scale_members > 0``).
     """
 
     name: str = "paper"
@@ -95,6 +98,7 @@ class OCMGConfig:
     scale_context: int = 0
     scale_members: int = 1
     scan_scale_members: int = 0
+    scan_selector_final: bool = False
 
     def to_dict(self) -> dict:
         return {k: list(v) if isinstance(v, tuple) else v for k, v in asdict(self).items()}
@@ -102,10 +106,11 @@ class OCMGConfig:
 
 #: Config keys added after weights were first shipped, with the value that files written before them mean.
 ADDED_KEYS = {"sign_augment": True, "patch_span": 0.0, "scale_hidden": 0, "scale_steps": 8, "scale_context": 0,
-              "scale_members": 1, "scan_scale_members": 0}
+              "scale_members": 1, "scan_scale_members": 0, "scan_selector_final": False}
 
 #: The config fields of the scale selectors (the network's own tensors do not depend on them).
-SELECTOR_FIELDS = ("scale_hidden", "scale_steps", "scale_context", "scale_members", "scan_scale_members")
+SELECTOR_FIELDS = ("scale_hidden", "scale_steps", "scale_context", "scale_members", "scan_scale_members",
+                   "scan_selector_final")
 #: The state-dict key prefixes of the scale selectors' tensors.
 SELECTOR_PREFIXES = ("scale_selector.", "scan_scale_selector.")
 
@@ -191,6 +196,8 @@ class OCMGNet(nn.Module):
                                              c.scale_members) if c.scale_hidden else None)
         if c.scan_scale_members and not c.scale_hidden:
             raise ValueError("scan_scale_members needs scale_hidden > 0 (the scan selector has the first's sizes)")
+        if c.scan_selector_final and not c.scan_scale_members:
+            raise ValueError("scan_selector_final needs scan_scale_members > 0 (a scan selector to make final)")
         self.scan_scale_selector = (ScaleSelector(n_scales(c.scale_steps), c.scale_hidden, c.scale_context,
                                                   c.scan_scale_members) if c.scan_scale_members else None)
         if c.init_residual:  # start close to the initial normals: small learned part

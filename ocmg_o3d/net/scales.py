@@ -27,8 +27,9 @@ import torch
 from scipy.spatial import cKDTree
 from torch import nn
 
-__all__ = ["BALL_KS", "AGG_K", "AGG_STEPS", "MIN_POINTS", "FEATURES_PER_SCALE", "CONTEXT_FEATURES", "n_scales",
-           "n_features", "multiscale_fits", "ScaleSelector", "ensemble", "select_scales", "fit_selector"]
+__all__ = ["BALL_KS", "AGG_K", "AGG_STEPS", "MIN_POINTS", "MIN_SCAN_POINTS", "FEATURES_PER_SCALE",
+           "CONTEXT_FEATURES", "n_scales", "n_features", "multiscale_fits", "ScaleSelector", "ensemble",
+           "select_scales", "fit_selector"]
 
 #: The fits: planes of the ``k`` nearest points for each of :data:`BALL_KS`, then of smoothly weighted,
 #: wider neighbourhoods: the moments of each point's ``AGG_K`` nearest points summed over its own ``AGG_K``
@@ -47,6 +48,10 @@ _PAIRS = ((0, 0), (0, 1), (0, 2), (1, 1), (1, 2), (2, 2))
 #: large part of such a cloud, unlike the 100K-point clouds the selector is trained on (a 60-point sphere:
 #: 85 % of its normals within 26 deg of the truth with the selector, more than 90 % without).
 MIN_POINTS = 20_000
+#: A cloud whose every point has a known sensor takes a model's final scan selector (config
+#: ``scan_selector_final``) from this many points: on 12 virtual views of the held-apart train meshes cut to
+#: 5,000 points it was better than the initial normals on all 12 (0.870x their RMSE), at 2,000 worse on 3.
+MIN_SCAN_POINTS = 5_000
 #: Rows per step when the fits are described (bounds the temporaries).
 _ROWS = 65536
 

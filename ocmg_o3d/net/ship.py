@@ -17,7 +17,7 @@ from datetime import datetime, timezone
 from pathlib import Path
 
 
-__all__ = ["ship_run", "attach_selectors"]
+__all__ = ["ship_run", "attach_selectors", "reconfigure"]
 
 
 def attach_selectors(weights: str | Path, source: str | Path, out: str | Path) -> str:
@@ -73,6 +73,53 @@ def attach_selectors(weights: str | Path, source: str | Path, out: str | Path) -
     kept = extra_of(weights)
     carried = {k: v for k, v in extra_of(src_path).items() if k in ("scale_selector", "scan_scale_selector")}
     extra = {**kept, **carried, "selectors_from": src_path.name, "selectors_from_sha256": sha256_of(src_path)}
+    return save_weights(new, out, extra=extra)
+
+
+def reconfigure(weights: str | Path, out: str | Path, **changes) -> str:
+    """Write ``out``: the tensors of ``weights``, unchanged, under a config with ``changes``.
+
+    For config fields that decide how a model runs, not what tensors it has
+    (``scan_selector_final``, ``patch_span``); the new config must load the same
+    tensors strictly.
+
+    Parameters
+    ----------
+    weights : str or Path
+        A weights file or shipped model name.
+    out : str or Path
+        The ``.safetensors`` to write (with ``.json`` and ``.sha256``); may be ``weights`` itself.
+    **changes
+        Config fields and their new values.
+
+    Returns
+    -------
+    str
+        The sha256 of ``out``.
+    """
+    import json as _json
+    from dataclasses import fields, replace
+
+    from safetensors import safe_open
+
+    from ..refine import weights_file
+    from .checkpoint import load_weights, save_weights, sha256_of
+    from .network import OCMGConfig, OCMGNet
+
+    src = weights_file(weights)
+    unknown = sorted(set(changes) - {f.name for f in fields(OCMGConfig)})
+    if unknown or not changes:
+        raise ValueError(f"need config fields to change; got {sorted(changes)}"
+                         + (f" ({unknown} are not config fields)" if unknown else ""))
+    old = load_weights(src)
+    new = OCMGNet(replace(old.config, **changes))
+    missing, unexpected = new.load_state_dict(old.state_dict(), strict=False)
+    if missing or unexpected:
+        raise ValueError(f"the config {changes} changes the tensors of {src.name}: missing {sorted(missing)[:3]}, "
+                         f"unexpected {sorted(unexpected)[:3]}")
+    with safe_open(str(src), "pt") as fh:
+        extra = _json.loads((fh.metadata() or {}).get("extra", "{}"))
+    extra["reconfigured"] = {"from_sha256": sha256_of(src), "changes": changes}
     return save_weights(new, out, extra=extra)
 
 
