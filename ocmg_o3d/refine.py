@@ -183,7 +183,10 @@ def refine_normals_array(points, *, viewpoint=None, init=None, model=None, mode:
         (:mod:`ocmg_o3d.net.scales`), then refines that; on clouds (or
         tiles) of fewer than ``ocmg_o3d.net.scales.MIN_POINTS`` (20,000)
         points it keeps the initial normals as they are (with a sensor at
-        every point, of fewer than ``MIN_SCAN_POINTS``, 5,000). The default model
+        every point, of fewer than ``MIN_SCAN_POINTS``, 5,000). A cloud of fewer
+        than :data:`MIN_PATCHES` patches' worth of points (384 for the default
+        model) keeps the initial directions (the network still votes the signs
+        and gives the confidence). The default model
         also has a second selector, trained with virtual depth scans in the
         mix (config ``scan_scale_members``); it decides instead at the points
         whose sensor is known (``viewpoint`` given, or a cloud stored in its
@@ -515,6 +518,8 @@ def _refine_cloud(pts, init, net, mode, batch_size, seed, flip_margin, progress,
         return acc / norm[:, None], vote, conf_acc / wsum
     sign = np.where(vote < -flip_margin, -1.0, 1.0)
     normals = acc / norm[:, None] * sign[:, None]
+    if n < MIN_PATCHES * cfg.n_patch:  # too few points for the patches the network was trained on
+        normals = init * sign[:, None]
     if final is not None:  # the sensor gives these points' signs below
         normals[final] = init[final]
     conf = np.clip(np.abs(vote), 0.0, 1.0) if confidence else None
@@ -529,6 +534,12 @@ def _refine_cloud(pts, init, net, mode, batch_size, seed, flip_margin, progress,
     return _apply_sensor(normals, conf, rays, guess)
 
 
+#: a cloud (or tile) of fewer than this many patches' worth of points (``MIN_PATCHES * n_patch``, 384 for the
+#: default model) keeps the initial directions; the network still gives the signs' vote and the confidence. On
+#: unit spheres of 60 to 200 points (two seeds each) the network made the initialiser's normals worse (200 points,
+#: seed 0: 4.35 and 4.54 deg unoriented RMSE against 3.81 with the 2026-12-12 and 2026-12-20 networks; 60 points:
+#: 40.94 against 12.40 with the second), at 400 it was even with them, at 1,000 better.
+MIN_PATCHES = 3
 #: with a sensor, the confidence of a normal within this many degrees of grazing (perpendicular to the
 #: ray toward its sensor) falls linearly to 0 there; farther from grazing it is 1
 GRAZING_DEG = 10.0

@@ -164,22 +164,31 @@ def _ablations_script():
     return mod
 
 
-def test_full_row_reuses_the_shipped_weights_only_when_trained_alike(tmp_path):
+def test_full_row_reuses_weights_only_when_trained_alike(tmp_path):
+    """``reused_run``: a file recorded as trained with the full row's settings is reused; any other setting,
+    a fine-tune (the shipped network since 2026-12-20) or a missing record is refused."""
     from dataclasses import replace
 
     from ocmg_o3d.refine import shipped_weights_path
 
     abl = _ablations_script()
     shipped = shipped_weights_path()
-    recorded = json.loads(shipped.with_suffix(".json").read_text())["settings"]
-    st = training.TrainSettings(config="cpu-p2p-res", steps=recorded["steps"], batch_size=recorded["batch_size"],
-                                lr=recorded["lr"], seed=recorded["seed"], checkpoint_minutes=1.0, val_every=0)
-    res = abl.reused_run(shipped, st)  # val_every / checkpoint_minutes do not change the trajectory
-    assert res["finished"] and res["weights"] == str(shipped) and "val_rmse_net_u" in res
+    st = training.TrainSettings(config="cpu-p2p-res", steps=3600, batch_size=64, lr=1e-3, seed=0,
+                                checkpoint_minutes=1.0, val_every=0)
+    with pytest.raises(ValueError, match="other settings"):  # fine-tuned from another file: not the full row
+        abl.reused_run(shipped, replace(st, steps=1800, lr=3e-4, seed=1))
+    alike = tmp_path / "alike.safetensors"
+    alike.write_bytes(shipped.read_bytes())
+    record = {"settings": {"batch_size": 64, "checkpoint_minutes": 5.0, "clouds_per_batch": 4, "config": "cpu-p2p-res",
+                           "device": "cpu", "lr": 0.001, "seed": 0, "steps": 3600, "val_every": 900,
+                           "val_queries": 500, "weight_decay": 0.0001}, "val_rmse_net_u": 16.66}
+    alike.with_suffix(".json").write_text(json.dumps(record))  # the 2026-12-12 network's record
+    res = abl.reused_run(alike, st)  # val_every / checkpoint_minutes do not change the trajectory
+    assert res["finished"] and res["weights"] == str(alike) and res["val_rmse_net_u"] == 16.66
     for change in ({"steps": 500}, {"seed": 1}, {"targets": "annotated"}, {"init_signs": "random"},
-                   {"config": "cpu-p2p-res-noaug"}):
+                   {"config": "cpu-p2p-res-noaug"}, {"init_from": str(shipped)}):
         with pytest.raises(ValueError, match="other settings"):
-            abl.reused_run(shipped, replace(st, **change))
+            abl.reused_run(alike, replace(st, **change))
     lone = tmp_path / "w.safetensors"
     lone.write_bytes(shipped.read_bytes())
     with pytest.raises(ValueError, match="needs"):

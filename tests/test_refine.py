@@ -260,3 +260,20 @@ def test_normals_do_not_depend_on_the_sign_heads():
         assert torch.equal(full[key], bare[key]), f"{key} depends on the subsample branch"
     agree = (bare["normal"] * n0).sum(dim=1)
     assert (agree >= 0).all(), f"without sign heads 'normal' must agree with n_init; dots {agree.tolist()}"
+
+
+def test_a_cloud_of_few_patches_keeps_the_initial_directions():
+    """Under ``MIN_PATCHES * n_patch`` points the initial directions stay (the network only votes the signs);
+    above it the network changes them."""
+    from ocmg_o3d.refine import MIN_PATCHES, _resolve_model
+
+    limit = MIN_PATCHES * _resolve_model(None).config.n_patch
+    for n, kept in ((limit - 1, True), (limit + 200, False)):
+        p = _sphere(n, seed=3)
+        init = estimate_initial_normals(p, seed=0)
+        out = refine_normals_array(p, init=init, return_confidence=False)
+        gap = float(np.abs(np.abs(np.einsum("ij,ij->i", out, init)) - 1.0).max())
+        if kept:
+            assert gap < 1e-12, f"{n} points: directions moved by up to {gap:.1e} (cos) from the initial ones"
+        else:
+            assert gap > 1e-4, f"{n} points: the network left every direction as it was"
