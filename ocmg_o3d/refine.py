@@ -404,14 +404,14 @@ def _refine_cloud(pts, init, net, mode, batch_size, seed, flip_margin, progress,
 
         # points a sensor saw (a viewpoint, or the origin rule) take the selector trained with scans, if any
         sensed = None if rays is None else rays.any(axis=1)
-        scan_only = cfg.scan_selector_final and sensed is not None and sensed.all()
-        if len(pts) >= (MIN_SCAN_POINTS if scan_only else MIN_POINTS):
+        scan_final = cfg.scan_selector_final and sensed is not None
+        if len(pts) >= (MIN_SCAN_POINTS if scan_final and sensed.all() else MIN_POINTS):
             cloud.init = init = select_scales(cloud.points, init, net.scale_selector, seed=seed, tree=cloud.tree,
                                               scan_selector=getattr(net, "scan_scale_selector", None), sensed=sensed)
-            if cfg.scan_selector_final and sensed is not None and sensed.any() and not parts:
-                final = sensed
-                if final.all():  # nothing left for the network (every sign comes from a sensor)
+            if scan_final and not parts:
+                if sensed.all():  # nothing left for the network (every sign comes from a sensor)
                     return _apply_sensor(init.copy(), np.zeros(len(pts)) if confidence else None, rays, guess)
+                final = sensed
     if cfg.patch_span:
         cloud = with_dilation(cloud, patch_dilation(cloud.points, cfg.n_patch, cfg.patch_span, seed=seed))
     n = len(pts)

@@ -20,6 +20,14 @@ from pathlib import Path
 __all__ = ["ship_run", "attach_selectors", "reconfigure"]
 
 
+def _extra_of(path) -> dict:
+    """The ``extra`` record in a weights file's safetensors metadata (``{}`` if none)."""
+    from safetensors import safe_open
+
+    with safe_open(str(path), "pt") as fh:
+        return json.loads((fh.metadata() or {}).get("extra", "{}"))
+
+
 def attach_selectors(weights: str | Path, source: str | Path, out: str | Path) -> str:
     """Write ``out``: the network of ``weights`` with the scale selectors of ``source``.
 
@@ -41,10 +49,7 @@ def attach_selectors(weights: str | Path, source: str | Path, out: str | Path) -
     str
         The sha256 of ``out``.
     """
-    import json as _json
     from dataclasses import replace
-
-    from safetensors import safe_open
 
     from ..refine import weights_file
     from .checkpoint import load_weights, save_weights, sha256_of
@@ -66,12 +71,8 @@ def attach_selectors(weights: str | Path, source: str | Path, out: str | Path) -
     state.update(net.state_dict())
     new.load_state_dict(state, strict=True)
 
-    def extra_of(path):
-        with safe_open(str(path), "pt") as fh:
-            return _json.loads((fh.metadata() or {}).get("extra", "{}"))
-
-    kept = extra_of(weights)
-    carried = {k: v for k, v in extra_of(src_path).items() if k in ("scale_selector", "scan_scale_selector")}
+    kept = _extra_of(weights)
+    carried = {k: v for k, v in _extra_of(src_path).items() if k in ("scale_selector", "scan_scale_selector")}
     extra = {**kept, **carried, "selectors_from": src_path.name, "selectors_from_sha256": sha256_of(src_path)}
     return save_weights(new, out, extra=extra)
 
@@ -97,10 +98,7 @@ def reconfigure(weights: str | Path, out: str | Path, **changes) -> str:
     str
         The sha256 of ``out``.
     """
-    import json as _json
     from dataclasses import fields, replace
-
-    from safetensors import safe_open
 
     from ..refine import weights_file
     from .checkpoint import load_weights, save_weights, sha256_of
@@ -117,8 +115,7 @@ def reconfigure(weights: str | Path, out: str | Path, **changes) -> str:
     if missing or unexpected:
         raise ValueError(f"the config {changes} changes the tensors of {src.name}: missing {sorted(missing)[:3]}, "
                          f"unexpected {sorted(unexpected)[:3]}")
-    with safe_open(str(src), "pt") as fh:
-        extra = _json.loads((fh.metadata() or {}).get("extra", "{}"))
+    extra = _extra_of(src)
     extra["reconfigured"] = {"from_sha256": sha256_of(src), "changes": changes}
     return save_weights(new, out, extra=extra)
 
