@@ -46,7 +46,26 @@ def check_seed(seed, *, name: str = "seed") -> int:
     return int(seed)
 
 
-def as_points(points, *, name: str = "points", min_points: int = 1) -> np.ndarray:
+#: coordinates larger than this are refused: squared distances and second moments overflow float64 near 1e154
+MAX_COORDINATE = 1e100
+#: a cloud whose bounding box's longest side is shorter than this (and not 0) is refused: squared distances
+#: underflow to 0 near 1e-154
+MIN_EXTENT = 1e-100
+
+
+def _unit_rows(v: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """``(v / |v|, |v|)`` per row without overflow or underflow in the squares: rows whose largest component
+    is outside 1e-150 .. 1e150 are scaled by it first (the others are divided by their norm as they are, bit
+    for bit as before); zero rows give zero rows and length 0."""
+    m = np.abs(v).max(axis=1)
+    plain = (m > 1e-150) & (m < 1e150)
+    w = np.where(plain[:, None], v, v / np.where(m > 0, m, 1.0)[:, None])
+    r = np.linalg.norm(w, axis=1)
+    unit = np.divide(w, r[:, None], out=np.zeros_like(w), where=r[:, None] > 0)
+    return unit, np.where(plain, r, r * m)
+
+
+def as_points(points, *, name: str = "points", min_points: int = 1, geometry: bool = True) -> np.ndarray:
     """Return ``points`` as a C-contiguous ``(N, 3) float64`` array or raise.
 
     Parameters
@@ -57,6 +76,10 @@ def as_points(points, *, name: str = "points", min_points: int = 1) -> np.ndarra
         Name used in error messages.
     min_points : int, default 1
         Smallest accepted ``N``.
+    geometry : bool, default True
+        Rows are positions, held to :data:`MAX_COORDINATE` and
+        :data:`MIN_EXTENT`; ``False`` for vectors such as normals, whose
+        length does not matter.
 
     Raises
     ------
@@ -66,7 +89,11 @@ def as_points(points, *, name: str = "points", min_points: int = 1) -> np.ndarra
         On a wrong shape, too few points, non-finite coordinates, or float32
         (or narrower) coordinates whose rounding at their magnitude exceeds
         5 % of the typical point spacing (survey offsets stored as float32:
-        the geometry is already lost, and no normal can be trusted).
+        the geometry is already lost, and no normal can be trusted); on
+        coordinates beyond :data:`MAX_COORDINATE`, or a bounding box whose
+        longest side is below :data:`MIN_EXTENT` but not 0 (the squares of
+        distances would overflow or underflow; a uniform scaling of the cloud
+        changes no normal).
     """
     try:
         arr = np.asarray(points)
@@ -90,6 +117,16 @@ def as_points(points, *, name: str = "points", min_points: int = 1) -> np.ndarra
             f"{name} has {bad.size} of {n} points with NaN or Inf coordinates "
             f"(first at index {int(bad[0])}); remove them first, e.g. with "
             f"pcd.remove_non_finite_points()")
+    big = float(np.abs(arr).max()) if n and geometry else 0.0
+    if big > MAX_COORDINATE:
+        raise ValueError(f"{name} has coordinates up to {big:.4g}; at most {MAX_COORDINATE:.0e} is supported "
+                         "(squared distances overflow): scale the cloud down (a uniform scaling changes no normal)")
+    if geometry and n >= 2:
+        extent = float(np.ptp(arr, axis=0).max())
+        if 0.0 < extent < MIN_EXTENT:
+            raise ValueError(f"{name} spans only {extent:.4g} (the longest side of its bounding box); at least "
+                             f"{MIN_EXTENT:.0e} is supported (squared distances underflow): scale the cloud up "
+                             "(a uniform scaling changes no normal)")
     if narrow and n >= 2:
         _check_precision(arr, src_dtype, name)
     return arr
@@ -116,15 +153,15 @@ def as_normals(normals, n: int, *, name: str = "normals") -> np.ndarray:
     Zero-length, NaN or Inf normals are rejected with the count and first
     index, because they carry no direction to refine.
     """
-    arr = as_points(normals, name=name, min_points=0)
+    arr = as_points(normals, name=name, min_points=0, geometry=False)
     if arr.shape[0] != n:
         raise ValueError(f"{name} has {arr.shape[0]} rows; the cloud has {n} points")
-    length = np.linalg.norm(arr, axis=1)
+    unit, length = _unit_rows(arr)
     bad = np.flatnonzero(length < 1e-12)
     if bad.size:
         raise ValueError(f"{name} has {bad.size} of {n} zero-length vectors "
                          f"(first at index {int(bad[0])})")
-    return arr / length[:, None]
+    return unit
 
 
 def check_spans_plane(points: np.ndarray, *, name: str = "points") -> None:
@@ -173,8 +210,8 @@ def as_view_rays(viewpoint, points: np.ndarray, *, name: str = "viewpoint") -> n
                              f"got the string {viewpoint!r}")
         viewpoint = Direction((0.0, 0.0, 1.0))
     if isinstance(viewpoint, Direction):
-        d = np.asarray(viewpoint.vector, dtype=np.float64)
-        return np.broadcast_to(d / np.linalg.norm(d), (n, 3)).copy()
+        d = _unit_rows(np.asarray(viewpoint.vector, dtype=np.float64)[None])[0][0]
+        return np.broadcast_to(d, (n, 3)).copy()
     try:
         v = np.asarray(viewpoint, dtype=np.float64)
     except (TypeError, ValueError) as exc:
@@ -191,11 +228,14 @@ def as_view_rays(viewpoint, points: np.ndarray, *, name: str = "viewpoint") -> n
         rays = v - points
     else:
         raise ValueError(f"{name} must be a point (3,) or one per point ({n}, 3); got shape {v.shape}")
-    length = np.linalg.norm(rays, axis=1)
+    if not np.isfinite(rays).all():  # a finite sensor beyond 1e308 from a point
+        raise ValueError(f"{name} is too far from the points (coordinates up to {float(np.abs(v).max()):.4g}); "
+                         "give a sensor far away as a Direction")
+    unit, length = _unit_rows(rays)
     scale = float(np.abs(points).max()) or 1.0
     bad = np.flatnonzero(length <= 1e-12 * scale)
     if bad.size:
         raise ValueError(f"{bad.size} of {n} points coincide with their {name} (first at index {int(bad[0])}); "
                          "a sensor does not see its own position: invalid pixels stored as the sensor "
                          "position? remove them first")
-    return rays / length[:, None]
+    return unit

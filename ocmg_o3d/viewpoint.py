@@ -31,7 +31,7 @@ class Direction:
 
     def __post_init__(self):
         v = np.asarray(self.vector, dtype=np.float64)
-        if v.shape != (3,) or not np.isfinite(v).all() or np.linalg.norm(v) == 0:
+        if v.shape != (3,) or not np.isfinite(v).all() or not np.any(v):
             raise ValueError(f"Direction needs a finite, non-zero 3-vector; got {self.vector!r}")
         object.__setattr__(self, "vector", tuple(float(x) for x in v))
 

@@ -102,6 +102,30 @@ err = np.degrees(np.arccos(np.clip(np.einsum('ij,ij->i', n, np.r_[va, vb]), -1, 
 assert err[:5000].mean() < 3 and err[5000:].mean() < 3, (err[:5000].mean(), err[5000:].mean())
 assert outward(n[:5000], va) > 0.99 and outward(n[5000:], vb) > 0.99, (outward(n[:5000], va), outward(n[5000:], vb))
 print('OK')""", "OK"),
+    ("coordinates_huge", "p, _ = ball(3000, r=1e200); oc.refine_normals(p)",
+     ("ValueError", "pcd has coordinates up to 9.999e+199; at most 1e+100 is supported")),  # before: IndexError
+    ("reconstruct_huge", "p, v = ball(3000, r=1e200); oc.reconstruct(p, normals=v)",
+     ("ValueError", "at most 1e+100 is supported")),  # before: a segfault in Open3D
+    ("extent_tiny", "p, _ = ball(3000, r=1e-200); oc.initial_normals(p)",
+     ("ValueError", "(the longest side of its bounding box); at least 1e-100 is supported")),
+    ("scales_at_the_limits", """
+for r in (1e99, 1e-99):  # a uniform scaling changes no normal, up to the limits
+    p, v = ball(3000, r=r)
+    n = oc.refine_normals_array(p)[0]
+    assert outward(n, v) > 0.99, (r, outward(n, v))
+print('OK')""", "OK"),
+    ("viewpoint_far_and_direction_tiny", """
+p, v = ball(3000)
+for vp in ((1e200, 0, 0), oc.Direction((1e-200, 0, 0)), oc.Direction((1e300, 0, 0))):
+    n = oc.refine_normals_array(p, viewpoint=vp)[0]  # before: zero rays, the sensor silently ignored
+    assert (n[:, 0] >= 0).all(), (vp, float((n[:, 0] < 0).mean()))
+print('OK')""", "OK"),
+    ("init_long_vectors", """
+p, v = ball(3000)
+a = oc.refine_normals_array(p, init=v * 1e200)[0]  # before: |v| overflowed to inf, init became zeros
+b = oc.refine_normals_array(p, init=v)[0]
+assert np.array_equal(a, b), np.abs(a - b).max()
+print('OK')""", "OK"),
     ("init_nan", "p, v = ball(800); v[5] = np.nan; oc.refine_normals(p, init=v)",
      ("ValueError", "init has 1 of 800 points with NaN or Inf")),
     ("init_zero", "p, v = ball(800); v[9] = 0; oc.refine_normals(p, init=v)",
