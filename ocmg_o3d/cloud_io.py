@@ -223,10 +223,103 @@ def _read(src: Path, ext: str):
         own = _read_pcd(src)
         if own is not None:
             return own
+    if ext == ".npz":
+        return _read_npz(src)
+    expected = _check_ply(src) if ext == ".ply" else None
     pcd = o3d.t.io.read_point_cloud(str(src))
     if "positions" not in pcd.point or len(pcd.point.positions) == 0:
         raise ValueError(f"{src}: no points read (empty or broken file)")
+    if expected is not None and len(pcd.point.positions) != expected:  # pragma: no cover - caught by the check
+        raise ValueError(f"{src}: Open3D read {len(pcd.point.positions)} of the header's {expected} vertices")
     return _regrouped(pcd)
+
+
+_PLY_SIZES = {"char": 1, "uchar": 1, "int8": 1, "uint8": 1, "short": 2, "ushort": 2, "int16": 2, "uint16": 2,
+              "int": 4, "uint": 4, "int32": 4, "uint32": 4, "float": 4, "float32": 4, "double": 8, "float64": 8}
+
+
+def _check_ply(src: Path) -> int | None:
+    """The vertex count of a PLY file whose vertex data is all there, or raise naming what is wrong.
+
+    Open3D's PLY reader only warns on a truncated or unreadable file and returns what it got (zeros and a
+    partial cloud), so the header is read here first: for binary files the data must hold every vertex row
+    (when the vertex element comes first and has no list property), for ASCII files the first ``count`` data
+    lines must hold one number per vertex property, and float properties must fit in float32. ``None`` when
+    the layout is one this check does not follow (Open3D's own checks then apply)."""
+    with open(src, "rb") as f:
+        head = f.read(1 << 16)
+    if not head.strip():
+        raise ValueError(f"{src}: no points read (empty file)")
+    end = head.find(b"end_header")
+    if not head.startswith(b"ply") or end < 0:
+        raise ValueError(f"{src}: not a PLY file (no 'ply' magic or no end_header in its first 64 KiB)")
+    start = head.index(b"\n", end) + 1 if b"\n" in head[end:] else len(head)
+    fmt, elements = None, []
+    for line in head[:end].decode("ascii", "replace").splitlines():
+        w = line.split()
+        if not w:
+            continue
+        if w[0] == "format" and len(w) > 1:
+            fmt = w[1]
+        elif w[0] == "element" and len(w) == 3:
+            elements.append([w[1], int(w[2]) if w[2].isdigit() else -1, []])
+        elif w[0] == "property" and elements:
+            elements[-1][2].append(w[1:])
+    if not elements or elements[0][0] != "vertex" or elements[0][1] < 0:
+        return None
+    _, count, props = elements[0]
+    names = [q[-1] for q in props]
+    if not {"x", "y", "z"} <= set(names):
+        raise ValueError(f"{src}: the PLY vertex element has no x, y and z properties (it has {', '.join(names)})")
+    if any(q[0] == "list" or q[0] not in _PLY_SIZES for q in props):
+        return None
+    if fmt in ("binary_little_endian", "binary_big_endian"):
+        row = sum(_PLY_SIZES[q[0]] for q in props)
+        have = src.stat().st_size - start
+        if have < count * row:
+            raise ValueError(f"{src}: PLY data holds {max(have, 0) // row} of its {count} vertices (truncated file)")
+        return count
+    if fmt != "ascii":
+        return None
+    with open(src, "rb") as f:
+        f.seek(start)
+        lines = [ln for ln in (f.readline() for _ in range(count)) if ln.strip()]
+    if len(lines) < count:
+        raise ValueError(f"{src}: PLY data holds {len(lines)} of its {count} vertices (truncated file)")
+    try:
+        table = np.array([ln.split()[:len(props)] for ln in lines], dtype=np.float64)
+    except ValueError as exc:
+        raise ValueError(f"{src}: malformed ASCII PLY vertex data ({exc})") from exc
+    if table.ndim != 2 or table.shape[1] != len(props):
+        raise ValueError(f"{src}: ASCII PLY vertex lines need {len(props)} numbers each ({', '.join(names)})")
+    for j, q in enumerate(props):
+        if q[0] in ("float", "float32") and np.isfinite(table[:, j]).all() \
+                and np.abs(table[:, j]).max() > np.finfo(np.float32).max:
+            raise ValueError(f"{src}: float property {q[-1]} holds {np.abs(table[:, j]).max():.4g}, beyond float32; "
+                             "declare it double")
+    return count
+
+
+def _read_npz(src: Path):
+    """An ``.npz`` of Open3D's tensor layout (``positions`` and one array per attribute), checked here: Open3D's
+    own reader raises a C++ error naming nothing the user wrote."""
+    try:
+        with np.load(src, allow_pickle=False) as z:
+            arrays = {k: z[k] for k in z.files}
+    except Exception as exc:
+        raise ValueError(f"{src}: not a readable .npz file ({type(exc).__name__}: {exc})") from exc
+    if "positions" not in arrays:
+        raise ValueError(f"{src}: .npz needs a 'positions' array (N, 3); it has {sorted(arrays) or 'none'}")
+    pos = arrays.pop("positions")
+    if pos.ndim != 2 or pos.shape[1] != 3 or pos.dtype.kind not in "fiu":
+        raise ValueError(f"{src}: 'positions' must be a numeric (N, 3) array; got {pos.dtype} {pos.shape}")
+    if len(pos) == 0:
+        raise ValueError(f"{src}: no points read (empty 'positions')")
+    for k, v in arrays.items():
+        if v.dtype.kind not in "fiub" or v.ndim not in (1, 2) or len(v) != len(pos):
+            raise ValueError(f"{src}: attribute {k!r} must be numeric with one row per point ({len(pos)}); got "
+                             f"{v.dtype} {v.shape}")
+    return _tensor_cloud(pos, {k: (v.astype(np.uint8) if v.dtype.kind == "b" else v) for k, v in arrays.items()})
 
 
 def _regrouped(pcd):

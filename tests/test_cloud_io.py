@@ -92,6 +92,42 @@ def test_errors_name_the_problem(tmp_path):
     assert set(FORMATS) == {".ply", ".pcd", ".npz", ".xyz", ".xyzn", ".las", ".laz", ".e57"}
 
 
+def test_broken_ply_and_npz_files_are_refused_by_name(tmp_path):
+    # Open3D's PLY reader only warns on these and returns a partial cloud of zeros, which was then refined and
+    # written out; its NPZ reader raised a C++ error that named no key
+    t, p, _ = _cloud(2000)
+    write_cloud(tmp_path / "c.ply", t)
+    whole = (tmp_path / "c.ply").read_bytes()
+    (tmp_path / "cut.ply").write_bytes(whole[: len(whole) // 3])
+    with pytest.raises(ValueError, match=r"cut.ply: PLY data holds \d+ of its 2000 vertices \(truncated file\)"):
+        read_cloud(tmp_path / "cut.ply")
+    head = "ply\nformat ascii 1.0\nelement vertex 4\nproperty float x\nproperty float y\nproperty float z\nend_header\n"
+    (tmp_path / "short.ply").write_text(head + "1 2 3\n4 5 6\n")
+    with pytest.raises(ValueError, match="PLY data holds 2 of its 4 vertices"):
+        read_cloud(tmp_path / "short.ply")
+    (tmp_path / "word.ply").write_text(head + "1 2 3\n4 5 x\n0 1 1\n1 1 1\n")
+    with pytest.raises(ValueError, match="malformed ASCII PLY vertex data"):
+        read_cloud(tmp_path / "word.ply")
+    (tmp_path / "big.ply").write_text(head + "1e200 2 3\n4 5 6\n0 1 1\n1 1 1\n")
+    with pytest.raises(ValueError, match="float property x holds 1e\\+200, beyond float32; declare it double"):
+        read_cloud(tmp_path / "big.ply")
+    (tmp_path / "ok.ply").write_text(head + "1 2 3\n4 5 6\n0 1 1\n1 1 1\n")
+    assert np.array_equal(read_cloud(tmp_path / "ok.ply").point.positions.numpy(),
+                          [[1, 2, 3], [4, 5, 6], [0, 1, 1], [1, 1, 1]])
+    (tmp_path / "nox.ply").write_text(head.replace("property float z\n", "") + "1 2\n")
+    with pytest.raises(ValueError, match="no x, y and z properties"):
+        read_cloud(tmp_path / "nox.ply")
+    np.savez(tmp_path / "points.npz", points=p)
+    with pytest.raises(ValueError, match=r"\.npz needs a 'positions' array \(N, 3\); it has \['points'\]"):
+        read_cloud(tmp_path / "points.npz")
+    np.savez(tmp_path / "attr.npz", positions=p, sensor_x=np.zeros(5))
+    with pytest.raises(ValueError, match="attribute 'sensor_x' must be numeric with one row per point"):
+        read_cloud(tmp_path / "attr.npz")
+    np.savez(tmp_path / "flat.npz", positions=p[:, :2])
+    with pytest.raises(ValueError, match="'positions' must be a numeric \\(N, 3\\) array"):
+        read_cloud(tmp_path / "flat.npz")
+
+
 def test_pcd_with_layout_reads_back_exactly(tmp_path):
     """write_cloud's own PCD (8-byte x y z, 4-byte normals, VIEWPOINT) reads back: Open3D's reader returned
     garbage normals for these mixed field sizes, and the VIEWPOINT was rounded to 6 digits."""
