@@ -51,6 +51,9 @@ def _resolve_model(model):
                 "or use ocmg_o3d.initial_normals for the PCA+MST initialisation alone.")
         return load_weights(path)
     if isinstance(model, (str, Path)):
+        if not Path(model).is_file():
+            raise FileNotFoundError(f"model {str(model)!r}: weights file not found, and not a shipped model "
+                                    f"({', '.join(sorted(SHIPPED_MODELS))})")
         return load_weights(model)
     if isinstance(model, OCMGNet):
         return model
@@ -275,6 +278,9 @@ def refine_normals_array(points, *, viewpoint=None, init=None, model=None, mode:
 def _validated(pts: np.ndarray, init, viewpoint) -> tuple:
     """The public functions' checks after ``as_points``: ``(init (N, 3) unit or None, rays or None)``."""
     check_spans_plane(pts)
+    if isinstance(init, str):  # refine_normals takes "cloud"; the array core has no cloud to take it from
+        raise ValueError(f"init must be an (N, 3) array or None here; got the string {init!r} "
+                         "(init='cloud' is refine_normals' option for an Open3D cloud's own normals)")
     return (None if init is None else as_normals(init, len(pts), name="init")), as_view_rays(viewpoint, pts)
 
 

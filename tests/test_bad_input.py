@@ -126,6 +126,10 @@ a = oc.refine_normals_array(p, init=v * 1e200)[0]  # before: |v| overflowed to i
 b = oc.refine_normals_array(p, init=v)[0]
 assert np.array_equal(a, b), np.abs(a - b).max()
 print('OK')""", "OK"),
+    ("init_string_on_the_array_core", "p, _ = ball(800); oc.refine_normals_array(p, init='pca')",
+     ("ValueError", "init must be an (N, 3) array or None here; got the string 'pca'")),
+    ("model_unknown", "p, _ = ball(800); oc.refine_normals(p, model='bogus')",
+     ("FileNotFoundError", "model 'bogus': weights file not found, and not a shipped model (default, ")),
     ("init_nan", "p, v = ball(800); v[5] = np.nan; oc.refine_normals(p, init=v)",
      ("ValueError", "init has 1 of 800 points with NaN or Inf")),
     ("init_zero", "p, v = ball(800); v[9] = 0; oc.refine_normals(p, init=v)",
