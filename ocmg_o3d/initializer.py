@@ -93,6 +93,11 @@ _POISSON_MIN_POINTS = 2000
 _ISOLATION_RATIO = 4.0
 #: a component encloses a volume when its vector area is at most this fraction of its area (_encloses)
 _CLOSED_MAX = 0.25
+#: with the origin as the sensor, a "closed" component is one layer seen from there (an open surface) when
+#: fewer than this share of its points lie more than _LAYER_DEPTH of its diagonal behind the nearest point in
+#: their image cell (_occluded_share)
+_OCCLUDED_MAX = 0.1
+_LAYER_DEPTH = 0.05
 #: components whose extent is below this fraction of the cloud's diagonal get their PCA in their own frame
 #: (where Open3D's one-pass covariance starts to lose digits; no cloud of the benchmark has one)
 _OWN_FRAME_EXTENT = 1e-4
@@ -690,6 +695,15 @@ def _initial_normals(pts: np.ndarray, *, k: int | None = None, k_mst: int | None
     # a closed object the check passed is seen from outside (the train split's bunny, stored above its own
     # origin, passed it and turned 74 % of its normals inward)
     ok, stats = origin_is_sensor(uq, normals, area, label, origin=origin)
+    if ok and origin_rule and not open_pts.all():
+        # a "closed" component of one layer as seen from the origin is an open surface whose MST orientation
+        # went ragged (small vector area): one view sees no surface behind another (five_people.pcd: a
+        # 5 % region between the people stayed "outward", facing away from the camera)
+        for c in np.flatnonzero(closed):
+            sel = members[c]
+            if _occluded_share(uq[sel], origin, float(np.median(dist[sel, 1]))) < _OCCLUDED_MAX:
+                closed[c] = False
+        open_pts = ~closed[label]
     if ok and origin_rule and open_pts.any():
         # per point: a sensor saw it (at grazing incidence too, where a PCA normal tilted past the ray is a
         # few degrees off when flipped to face it, not 180)
@@ -717,6 +731,32 @@ def _initial_normals(pts: np.ndarray, *, k: int | None = None, k_mst: int | None
 def _own_frame(points: np.ndarray) -> np.ndarray:
     """``points`` centred on their mean and scaled to a unit bounding-box diagonal."""
     return (points - points.mean(axis=0)) / float(np.linalg.norm(np.ptp(points, axis=0)))
+
+
+def _occluded_share(points: np.ndarray, origin: np.ndarray, nn: float) -> float:
+    """The share of ``points`` hidden from ``origin`` behind others: in cells of the image seen from there
+    (gnomonic, about two point spacings ``nn`` wide at the nearest points' distance), the points farther than
+    :data:`_LAYER_DEPTH` of the points' bounding-box diagonal behind the nearest one. About half of a closed
+    object seen from outside; about 0 for a surface that one camera saw (its points are one layer)."""
+    d = points - origin
+    m = d.mean(axis=0)
+    m /= np.linalg.norm(m)
+    z = d @ m
+    front = z > 1e-12 * float(np.abs(d).max())
+    if front.sum() < 2:
+        return 1.0  # around or behind the origin: not a view from there
+    d, z = d[front], z[front]
+    e1 = np.cross(m, [1.0, 0.0, 0.0] if abs(m[0]) < 0.9 else [0.0, 1.0, 0.0])
+    e1 /= np.linalg.norm(e1)
+    e2 = np.cross(m, e1)
+    cell = 2.0 * max(nn, 1e-12) / float(np.quantile(z, 0.05))  # the nearest points' spacing: they cover their cells
+    ij = np.floor(np.stack([d @ e1 / z, d @ e2 / z], axis=1) / cell).astype(np.int64)
+    _, key = np.unique(ij, axis=0, return_inverse=True)
+    r = np.linalg.norm(d, axis=1)
+    nearest = np.full(key.max() + 1, np.inf)
+    np.minimum.at(nearest, key.reshape(-1), r)
+    depth = _LAYER_DEPTH * float(np.linalg.norm(np.ptp(points, axis=0)))
+    return float((r > nearest[key.reshape(-1)] + depth).sum()) / len(points)
 
 
 def _encloses(normals: np.ndarray, area: np.ndarray) -> bool:

@@ -9,6 +9,7 @@ import warnings
 
 import numpy as np
 import pytest
+from scipy.spatial import cKDTree
 
 import ocmg_o3d as oc
 from ocmg_o3d.eval import scans
@@ -255,6 +256,38 @@ def test_real_frames_face_their_sensor(shared_data, name):
     n, info, warned = _init(p)  # no viewpoint: the origin must pass as the sensor
     assert info.orientation == "origin" and not warned, info
     assert scans.facing(n, p, np.broadcast_to(sensor, p.shape)) >= 97.0
+
+
+@pytest.mark.shared
+def test_five_people_at_the_gallery_size_faces_the_origin_without_a_viewpoint(shared_data):
+    # at 100K points a 5 % region between the people came out "closed" (ragged MST signs, small vector area)
+    # and stayed outward, facing away from the camera: 94.95 % facing from 2026-12-18 to 2026-12-20
+    from ocmg_o3d.cloud_io import read_cloud
+
+    p = read_cloud(shared_data / "scans" / "five_people.pcd", invalid="drop").point.positions.numpy()
+    p = p[np.sort(np.random.default_rng(0).choice(len(p), 100_000, replace=False))].astype(np.float64)
+    n, info, warned = _init(p)
+    got = scans.facing(n, p, np.zeros_like(p))
+    assert info.orientation == "origin" and got >= 99.5, (info, got)
+
+
+def test_a_single_layer_seen_from_the_origin_is_open_whatever_its_vector_area(views, monkeypatch):
+    from ocmg_o3d import initializer
+
+    f = views["frame"]
+    rng = np.random.default_rng(0)
+    v = rng.normal(size=(5000, 3))
+    v /= np.linalg.norm(v, axis=1, keepdims=True)
+    share = initializer._occluded_share
+    hidden = [share(v + off, np.zeros(3), 0.03) for off in ([0, 0, 1.5], [0, 0, 5.0], [3.0, 0, 20.0])]
+    assert min(hidden) > 0.3, f"a closed sphere seen from outside: hidden shares {hidden}"
+    nn = float(np.median(cKDTree(f.points).query(f.points, k=2)[0][:, 1]))
+    assert share(f.points, np.zeros(3), nn) < 0.02, share(f.points, np.zeros(3), nn)
+    # every component called closed (as ragged MST signs can make one): the frame still faces the origin
+    monkeypatch.setattr(initializer, "_encloses", lambda *a, **kw: True)
+    n, info, warned = _init(f.points)
+    assert info.orientation == "origin" and info.open_points == len(f.points), info
+    assert scans.facing(n, f.points, f.sensors) >= 97.0, scans.facing(n, f.points, f.sensors)
 
 
 def test_facing_colors_mark_points_facing_away():
