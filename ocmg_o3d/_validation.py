@@ -228,9 +228,6 @@ def as_view_rays(viewpoint, points: np.ndarray, *, name: str = "viewpoint") -> n
         rays = v - points
     else:
         raise ValueError(f"{name} must be a point (3,) or one per point ({n}, 3); got shape {v.shape}")
-    if not np.isfinite(rays).all():  # a finite sensor beyond 1e308 from a point
-        raise ValueError(f"{name} is too far from the points (coordinates up to {float(np.abs(v).max()):.4g}); "
-                         "give a sensor far away as a Direction")
     unit, length = _unit_rows(rays)
     scale = float(np.abs(points).max()) or 1.0
     bad = np.flatnonzero(length <= 1e-12 * scale)

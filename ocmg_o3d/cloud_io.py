@@ -281,17 +281,15 @@ def _check_ply(src: Path) -> int | None:
         return count
     if fmt != "ascii":
         return None
-    with open(src, "rb") as f:
-        f.seek(start)
-        lines = [ln for ln in (f.readline() for _ in range(count)) if ln.strip()]
-    if len(lines) < count:
-        raise ValueError(f"{src}: PLY data holds {len(lines)} of its {count} vertices (truncated file)")
     try:
-        table = np.array([ln.split()[:len(props)] for ln in lines], dtype=np.float64)
+        with open(src, "rb") as f, warnings.catch_warnings():
+            warnings.simplefilter("ignore")  # numpy warns on no data; reported below as truncated
+            f.seek(start)
+            table = np.loadtxt(f, dtype=np.float64, max_rows=count, usecols=range(len(props)), ndmin=2)
     except ValueError as exc:
         raise ValueError(f"{src}: malformed ASCII PLY vertex data ({exc})") from exc
-    if table.ndim != 2 or table.shape[1] != len(props):
-        raise ValueError(f"{src}: ASCII PLY vertex lines need {len(props)} numbers each ({', '.join(names)})")
+    if len(table) < count:
+        raise ValueError(f"{src}: PLY data holds {len(table)} of its {count} vertices (truncated file)")
     for j, q in enumerate(props):
         if q[0] in ("float", "float32") and np.isfinite(table[:, j]).all() \
                 and np.abs(table[:, j]).max() > np.finfo(np.float32).max:
@@ -319,7 +317,7 @@ def _read_npz(src: Path):
         if v.dtype.kind not in "fiub" or v.ndim not in (1, 2) or len(v) != len(pos):
             raise ValueError(f"{src}: attribute {k!r} must be numeric with one row per point ({len(pos)}); got "
                              f"{v.dtype} {v.shape}")
-    return _tensor_cloud(pos, {k: (v.astype(np.uint8) if v.dtype.kind == "b" else v) for k, v in arrays.items()})
+    return _tensor_cloud(pos, arrays)
 
 
 def _regrouped(pcd):
