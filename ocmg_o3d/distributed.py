@@ -982,7 +982,15 @@ def split_cloud(path, out_dir, *, tile_points: int = 250_000, chunk: int = 1_000
     """
     from tqdm import tqdm
 
+    from ._validation import is_integral
+
+    for name, val, least in (("tile_points", tile_points, 1000), ("chunk", chunk, 1),
+                             ("sample_points", sample_points, 1)):
+        if not is_integral(val) or val < least:
+            raise ValueError(f"{name} must be an integer >= {least}; got {val!r}")
     src = Path(path)
+    if not src.is_file():
+        raise FileNotFoundError(f"{src}: no such file" + (" (a folder: pass one cloud file)" if src.is_dir() else ""))
     dst = Path(out_dir)
     dst.mkdir(parents=True, exist_ok=True)
     st = src.stat()

@@ -30,7 +30,11 @@ class Direction:
     vector: tuple
 
     def __post_init__(self):
-        v = np.asarray(self.vector, dtype=np.float64)
+        try:
+            v = np.asarray(self.vector, dtype=np.float64)
+        except (TypeError, ValueError):
+            hint = " (viewpoint='up' is the string form of Direction((0, 0, 1)))" if isinstance(self.vector, str) else ""
+            raise ValueError(f"Direction needs a finite, non-zero 3-vector; got {self.vector!r}{hint}") from None
         if v.shape != (3,) or not np.isfinite(v).all() or not np.any(v):
             raise ValueError(f"Direction needs a finite, non-zero 3-vector; got {self.vector!r}")
         object.__setattr__(self, "vector", tuple(float(x) for x in v))
@@ -126,11 +130,17 @@ def read_viewpoint(path, *, default_is_sensor: bool = False) -> np.ndarray | Non
 
     Raises
     ------
+    FileNotFoundError
+        ``path`` is not a file.
     ValueError
         A malformed VIEWPOINT line.
     """
+    from pathlib import Path
+
     from .cloud_io import DEFAULT_PCD_VIEWPOINT, pcd_layout
 
+    if not Path(path).is_file():
+        raise FileNotFoundError(f"{path}: no such file" + (" (a folder)" if Path(path).is_dir() else ""))
     layout = pcd_layout(path)
     if layout is None or layout["viewpoint"] is None:
         return None

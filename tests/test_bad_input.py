@@ -190,6 +190,23 @@ b = oc.refine_normals_array(p, seed=3)[0]
 assert np.array_equal(a, b), 'a NumPy integer seed gave other normals than the same int'
 print('OK')""", "OK"),
     ("denoise_collinear", "t = np.linspace(0, 1, 300)[:, None]; oc.denoise(t * [1.0, 0, 0])", ("ValueError", "collinear")),
+    ("read_viewpoint_missing", "oc.read_viewpoint('/nonexistent/frame.pcd')",  # was None, as for a file without one
+     ("FileNotFoundError", "/nonexistent/frame.pcd: no such file")),
+    ("split_tile_points_zero", """
+import tempfile, pathlib, open3d as o3d
+d = pathlib.Path(tempfile.mkdtemp()); p, _ = ball(3000)
+oc.write_cloud(d / 'c.ply', o3d.geometry.PointCloud(o3d.utility.Vector3dVector(p)))
+oc.split_cloud(d / 'c.ply', d / 'split', tile_points=0)""",  # was: 3000 one-point tiles written
+     ("ValueError", "tile_points must be an integer >= 1000; got 0")),
+    ("split_missing_file", """
+import tempfile, pathlib
+d = pathlib.Path(tempfile.mkdtemp())
+try:
+    oc.split_cloud(d / 'none.ply', d / 'split')
+finally:
+    assert not (d / 'split').exists(), 'the output folder was made for a missing input'""",
+     ("FileNotFoundError", "none.ply: no such file")),
+    ("direction_string", "oc.Direction('up')", ("ValueError", "viewpoint='up' is the string form of Direction((0, 0, 1))")),
 ]
 
 
