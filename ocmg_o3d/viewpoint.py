@@ -33,7 +33,8 @@ class Direction:
         try:
             v = np.asarray(self.vector, dtype=np.float64)
         except (TypeError, ValueError):
-            hint = " (viewpoint='up' is the string form of Direction((0, 0, 1)))" if isinstance(self.vector, str) else ""
+            is_str = isinstance(self.vector, str)
+            hint = " (viewpoint='up' is the string form of Direction((0, 0, 1)))" if is_str else ""
             raise ValueError(f"Direction needs a finite, non-zero 3-vector; got {self.vector!r}{hint}") from None
         if v.shape != (3,) or not np.isfinite(v).all() or not np.any(v):
             raise ValueError(f"Direction needs a finite, non-zero 3-vector; got {self.vector!r}")

@@ -206,7 +206,8 @@ try:
 finally:
     assert not (d / 'split').exists(), 'the output folder was made for a missing input'""",
      ("FileNotFoundError", "none.ply: no such file")),
-    ("direction_string", "oc.Direction('up')", ("ValueError", "viewpoint='up' is the string form of Direction((0, 0, 1))")),
+    ("direction_string", "oc.Direction('up')",
+     ("ValueError", "viewpoint='up' is the string form of Direction((0, 0, 1))")),
 ]
 
 
