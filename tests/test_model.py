@@ -61,8 +61,8 @@ def _refine_vs_init(shape: str, variant: str, n_points: int):
 
 
 def test_default_refine_beats_the_initialiser():
-    """Sharp cube, low noise, 30K points: measured unoriented and oriented RMSE 4.50 (init) -> 3.28 (0.73x; 3.25
-    with the single-member scale selector, 3.50 before any).
+    """Sharp cube, low noise, 30K points: measured unoriented RMSE 4.50 (init) -> 3.20 (0.71x; the selector alone
+    3.34; 3.28 with the network before, 3.25 with the single-member scale selector, 3.50 before any).
 
     An identity model gives 1.0x and fails; the tolerance (0.9x) leaves room for float and platform noise only.
     """
@@ -74,8 +74,9 @@ def test_default_refine_beats_the_initialiser():
 
 
 @pytest.mark.xfail(strict=True, reason="known shortfall (issue 4): on the smooth cube with med noise the shipped "
-                   "model does not beat the initialiser (measured unoriented RMSE 3.53 vs 3.41 at 50K points with the "
-                   "three-member scale selector, 3.65 with the single one, 3.47 before any); strict, so a model that passes turns this into a failure to "
+                   "model does not beat the initialiser (measured unoriented RMSE 3.45 vs 3.41 at 50K points with the "
+                   "network fine-tuned on the selector's output, its selector alone 3.45; 3.53 with the network "
+                   "before it, 3.65 with the single-member selector, 3.47 before any); strict, so a model that passes turns this into a failure to "
                    "be updated")
 def test_default_refine_beats_the_initialiser_at_med_noise_on_smooth_shapes():
     sc = _refine_vs_init("cube_analytic_smooth", "med", 50_000)
