@@ -614,13 +614,11 @@ def refine_tiles(inputs, out_dir, *, scheduler: str | None = None, n_workers: in
         raise ValueError(f"method must be one of {METHODS}; got {method!r}")
     if invalid not in ("error", "keep"):
         raise ValueError(f"invalid must be 'error' or 'keep'; got {invalid!r}")
-    from ._validation import check_seed, is_integral
+    from ._validation import check_seed
 
     seed = check_seed(seed)
-    for name, val, least in (("n_workers", n_workers, 1), ("threads_per_worker", threads_per_worker, 1),
-                             ("tile_points", tile_points, 1000)):
-        if not is_integral(val) or val < least:
-            raise ValueError(f"{name} must be an integer >= {least}; got {val!r}")
+    _check_counts(("n_workers", n_workers, 1), ("threads_per_worker", threads_per_worker, 1),
+                  ("tile_points", tile_points, 1000))
     if viewpoint is not None and not isinstance(viewpoint, str):
         viewpoint = np.asarray(viewpoint, dtype=np.float64)
         if viewpoint.shape != (3,) or not np.isfinite(viewpoint).all():
@@ -678,6 +676,15 @@ def refine_tiles(inputs, out_dir, *, scheduler: str | None = None, n_workers: in
         if not split.exists():
             work.rmdir()
     return report
+
+
+def _check_counts(*options) -> None:
+    """Raise a ``ValueError`` naming the first ``(name, value, least)`` whose value is not an integer >= least."""
+    from ._validation import is_integral
+
+    for name, val, least in options:
+        if not is_integral(val) or val < least:
+            raise ValueError(f"{name} must be an integer >= {least}; got {val!r}")
 
 
 def _check_refine_options(mode, batch_size, seed) -> None:
@@ -982,12 +989,7 @@ def split_cloud(path, out_dir, *, tile_points: int = 250_000, chunk: int = 1_000
     """
     from tqdm import tqdm
 
-    from ._validation import is_integral
-
-    for name, val, least in (("tile_points", tile_points, 1000), ("chunk", chunk, 1),
-                             ("sample_points", sample_points, 1)):
-        if not is_integral(val) or val < least:
-            raise ValueError(f"{name} must be an integer >= {least}; got {val!r}")
+    _check_counts(("tile_points", tile_points, 1000), ("chunk", chunk, 1), ("sample_points", sample_points, 1))
     src = Path(path)
     if not src.is_file():
         raise FileNotFoundError(f"{src}: no such file" + (" (a folder: pass one cloud file)" if src.is_dir() else ""))

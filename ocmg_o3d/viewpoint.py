@@ -33,11 +33,11 @@ class Direction:
         try:
             v = np.asarray(self.vector, dtype=np.float64)
         except (TypeError, ValueError):
-            is_str = isinstance(self.vector, str)
-            hint = " (viewpoint='up' is the string form of Direction((0, 0, 1)))" if is_str else ""
-            raise ValueError(f"Direction needs a finite, non-zero 3-vector; got {self.vector!r}{hint}") from None
-        if v.shape != (3,) or not np.isfinite(v).all() or not np.any(v):
-            raise ValueError(f"Direction needs a finite, non-zero 3-vector; got {self.vector!r}")
+            v = None
+        if v is None or v.shape != (3,) or not np.isfinite(v).all() or not np.any(v):
+            hint = " (viewpoint='up' is the string form of Direction((0, 0, 1)))"
+            hint = hint if isinstance(self.vector, str) else ""
+            raise ValueError(f"Direction needs a finite, non-zero 3-vector; got {self.vector!r}{hint}")
         object.__setattr__(self, "vector", tuple(float(x) for x in v))
 
 
