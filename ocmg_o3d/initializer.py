@@ -215,7 +215,7 @@ _K_LOG_A, _K_B = 6.86, 1.89
 
 def _knn_graph(points: np.ndarray, k: int):
     k = min(k + 1, len(points))
-    dist, nb = cKDTree(points).query(points, k=k)
+    dist, nb = cKDTree(points).query(points, k=k, workers=-1)
     rows = np.repeat(np.arange(len(points)), k - 1)
     cols = nb[:, 1:].ravel()
     return rows, cols, dist[:, 1:]
@@ -285,7 +285,7 @@ def repair_signs(points: np.ndarray, normals: np.ndarray, *, k: int = _REPAIR_K,
     if k < 1:
         return np.ones(n)
     if neighbors is None:
-        neighbors = cKDTree(points).query(points, k=k + 1)[1]
+        neighbors = cKDTree(points).query(points, k=k + 1, workers=-1)[1]
     rows = np.repeat(np.arange(n, dtype=np.int64), k)
     cols = np.asarray(neighbors)[:, 1:k + 1].astype(np.int64).ravel()
     # per pair: normal agreement and how far the pair runs across the surface, in chunks (memory)
@@ -521,7 +521,7 @@ def isolated_points(points: np.ndarray) -> np.ndarray:
     Exact duplicates count as one point. Scale invariant.
     """
     uq, inverse = np.unique(points, axis=0, return_inverse=True)
-    dist, nbrs = cKDTree(uq).query(uq, k=min(_GRAPH_K + 1, len(uq)))
+    dist, nbrs = cKDTree(uq).query(uq, k=min(_GRAPH_K + 1, len(uq)), workers=-1)
     return _isolated(uq, np.asarray(dist).reshape(len(uq), -1), np.asarray(nbrs).reshape(len(uq), -1))[
         inverse.reshape(-1)]
 
@@ -529,7 +529,7 @@ def isolated_points(points: np.ndarray) -> np.ndarray:
 def fill_isolated(points: np.ndarray, keep: np.ndarray, *values: np.ndarray) -> tuple:
     """Arrays over all points from arrays over ``points[keep]``: isolated points take their nearest kept point's row.
     A ``None`` value (not computed) stays ``None``."""
-    _, j = cKDTree(points[keep]).query(points[~keep])
+    _, j = cKDTree(points[keep]).query(points[~keep], workers=-1)
     src = np.flatnonzero(keep)[j]
     out = []
     for v in values:
@@ -582,7 +582,7 @@ def _initial_normals(pts: np.ndarray, *, k: int | None = None, k_mst: int | None
     if n < 3:
         raise ValueError(f"points have only {n} distinct positions; need at least 3")
     tree = cKDTree(uq)
-    dist, nbrs = tree.query(uq, k=min(max(_GRAPH_K, _REPAIR_K) + 1, n))
+    dist, nbrs = tree.query(uq, k=min(max(_GRAPH_K, _REPAIR_K) + 1, n), workers=-1)
     if drop_isolated:
         iso = _isolated(uq, dist, nbrs)[inverse]
         if iso.any():

@@ -83,7 +83,7 @@ def face_normals_at_points(vertices: np.ndarray, triangles: np.ndarray, tree, n:
         return acc
     a, b, c = vertices[triangles[:, 0]], vertices[triangles[:, 1]], vertices[triangles[:, 2]]
     cross = np.cross(b - a, c - a)  # |cross| = 2 area; direction: the face normal
-    _, nearest = tree.query((a + b + c) / 3.0, k=min(int(k), n))
+    _, nearest = tree.query((a + b + c) / 3.0, k=min(int(k), n), workers=-1)
     nearest = np.asarray(nearest).reshape(len(triangles), -1)
     for j in range(nearest.shape[1]):
         np.add.at(acc, nearest[:, j], cross)

@@ -80,6 +80,18 @@ def test_fits_rotate_with_the_points_and_subsets_match():
     assert np.array_equal(n3, n[at]) and np.array_equal(f3, f[at])
 
 
+def test_threads_split_the_work_not_the_numbers():
+    # five blocks of rows (chunk = 16,384): the threads share the sums and the descriptions
+    p, g = _noisy_sphere(70_000, 0.02, seed=21)
+    at = np.array([0, 23_333, 23_334, 35_000, 69_999])
+    for context in (0, 16):
+        n1, f1 = multiscale_fits(p, g, noise=0.1, workers=1, context=context)
+        n2, f2 = multiscale_fits(p, g, noise=0.1, workers=2, context=context)
+        assert np.array_equal(n1, n2) and np.array_equal(f1, f2), f"two threads changed the fits (context {context})"
+        n3, f3 = multiscale_fits(p, g, noise=0.1, workers=3, context=context, at=at)
+        assert np.array_equal(n3, n1[at]) and np.array_equal(f3, f1[at]), f"three threads, a subset (context {context})"
+
+
 @pytest.mark.parametrize("n", [4, 10, 40])
 def test_fits_of_tiny_clouds_are_finite(n):
     p, g = _noisy_sphere(n, 0.01, seed=n)

@@ -27,9 +27,9 @@ import torch
 from scipy.spatial import cKDTree
 from torch import nn
 
-__all__ = ["BALL_KS", "AGG_K", "AGG_STEPS", "MIN_POINTS", "MIN_SCAN_POINTS", "FEATURES_PER_SCALE",
-           "CONTEXT_FEATURES", "n_scales", "n_features", "multiscale_fits", "ScaleSelector", "ensemble",
-           "select_scales", "fit_selector"]
+__all__ = ["BALL_KS", "AGG_K", "AGG_STEPS", "MIN_POINTS", "MIN_SCAN_POINTS", "THREADS_MAX_POINTS",
+           "FEATURES_PER_SCALE", "CONTEXT_FEATURES", "n_scales", "n_features", "multiscale_fits", "ScaleSelector",
+           "ensemble", "select_scales", "fit_selector"]
 
 #: The fits: planes of the ``k`` nearest points for each of :data:`BALL_KS`, then of smoothly weighted,
 #: wider neighbourhoods: the moments of each point's ``AGG_K`` nearest points summed over its own ``AGG_K``
@@ -54,6 +54,10 @@ MIN_POINTS = 20_000
 MIN_SCAN_POINTS = 5_000
 #: Rows per step when the fits are described (bounds the temporaries).
 _ROWS = 65536
+#: Above this many points :func:`multiscale_fits` runs on one thread whatever ``workers``: on section 6's
+#: 1M-point cloud (500K-point tiles) the threads' memory raised the peak from 1.988 to 2.005 GB (the bar is 2 GB)
+#: and saved no time there (BENCHMARKS.md section 5).
+THREADS_MAX_POINTS = 150_000
 
 
 def n_scales(steps: int = AGG_STEPS) -> int:
@@ -142,9 +146,13 @@ def multiscale_fits(points: np.ndarray, reference: np.ndarray, *, noise: float, 
     tree : scipy.spatial.cKDTree, optional
         A tree of ``points`` to reuse.
     chunk : int, default 16384
-        Points per KD-tree query.
+        Points per KD-tree query, and rows per block of the neighbourhood
+        sums (the threads share the blocks).
     workers : int, default -1
-        KD-tree query threads (-1: all cores).
+        Threads of the KD-tree queries, the neighbourhood sums and the fits'
+        descriptions (-1: the cores this process may use; the last two on
+        one thread above :data:`THREADS_MAX_POINTS` points). Each row's sums
+        are the same whatever the split: so are the results (tested).
     steps : int, default AGG_STEPS (8)
         Number of wide fits (a model's config ``scale_steps``). The fits and
         per-fit numbers of a smaller ``steps`` are the first ones of a larger.
@@ -160,7 +168,7 @@ def multiscale_fits(points: np.ndarray, reference: np.ndarray, *, noise: float, 
         Unit normal of each fit (S = :func:`n_scales`), on the reference's side.
     features : ndarray, shape (B, n_features(S)), float32
     """
-    from scipy.sparse import csr_matrix
+    from concurrent.futures import ThreadPoolExecutor
 
     steps, context = int(steps), int(context)
     if steps < 1:
@@ -173,17 +181,70 @@ def multiscale_fits(points: np.ndarray, reference: np.ndarray, *, noise: float, 
     if context:  # the neighbours' normals are needed: describe every point, keep the wanted rows at the end
         at = np.arange(n)
     tree = cKDTree(points) if tree is None else tree
+    threads = max(1, min(_threads(workers), -(-n // int(chunk))))  # at most one per block of rows
+    if n > THREADS_MAX_POINTS:  # the threads' heaps would add to a large tile's peak memory
+        threads = 1
+    pool = ThreadPoolExecutor(threads) if threads > 1 else None
+    try:
+        return _fits(points, reference, tree, int(chunk), workers, at, wanted, steps, context, noise, pool, threads)
+    finally:
+        if pool is not None:
+            pool.shutdown()
+
+
+def _threads(workers: int) -> int:
+    """``workers`` threads, or (``-1``) as many as the cores this process may use."""
+    if int(workers) > 0:
+        return int(workers)
+    import os
+
+    return len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else (os.cpu_count() or 1)
+
+
+class _Adjacency:
+    """Sums over each point's ``k`` nearest as a sparse product, in row blocks that ``pool``'s threads compute side
+    by side (scipy releases the GIL; each row's sum is the same either way). ``graph`` is a list of blocks of
+    rows of the neighbour lists, ``rows`` their ranges: each block's matrix uses its array as is (no copy where
+    ``k`` is all its columns), and all share one block's worth of ones as their entries."""
+
+    def __init__(self, graph: list, rows: list, k: int, n: int, pool):
+        from scipy.sparse import csr_matrix
+
+        ones = np.ones(max(r1 - r0 for r0, r1 in rows) * k)
+        self.rows, self.n, self.pool = rows, n, pool
+        self.blocks = [csr_matrix((ones[: (r1 - r0) * k], g[:, :k].ravel(), np.arange(0, (r1 - r0) * k + 1, k)),
+                                  shape=(r1 - r0, n)) for g, (r0, r1) in zip(graph, rows)]
+
+    def __matmul__(self, x: np.ndarray) -> np.ndarray:
+        out = np.empty((self.n, x.shape[1]))
+
+        def one(i):
+            r0, r1 = self.rows[i]
+            out[r0:r1] = self.blocks[i] @ x
+
+        if self.pool is None:
+            for i in range(len(self.blocks)):
+                one(i)
+        else:
+            list(self.pool.map(one, range(len(self.blocks))))
+        return out
+
+
+def _fits(points, reference, tree, chunk, workers, at, wanted, steps, context, noise, pool, threads):
+    """:func:`multiscale_fits` on checked arguments; ``pool`` (or ``None``) has ``threads``. The neighbour graph
+    lives here only, so that it is freed as soon as it is no longer needed."""
+    n = len(points)
     ks = [min(k, n) for k in BALL_KS]
     kg = min(AGG_K, n)
     kq = max(kg, ks[-1])
     x = points - points.mean(axis=0)
-    graph = np.concatenate([tree.query(points[c0: c0 + int(chunk)], k=kq, workers=workers)[1].reshape(-1, kq)
-                            .astype(np.int32) for c0 in range(0, n, int(chunk))])
+    rows = [(c0, min(c0 + chunk, n)) for c0 in range(0, n, chunk)]  # the graph's blocks, one per query
+    graph = [tree.query(points[r0:r1], k=kq, workers=workers)[1].reshape(-1, kq).astype(np.int32) for r0, r1 in rows]
     # per point: 1, x, x x^T (about the cloud's mean); sums over neighbourhoods are sparse products
     raw = np.concatenate([np.ones((n, 1)), x, np.stack([x[:, i] * x[:, j] for i, j in _PAIRS], 1)], 1)
 
     def adjacency(k):
-        return csr_matrix((np.ones(n * k), graph[:, :k].ravel(), np.arange(0, n * k + 1, k)), shape=(n, n))
+        return _Adjacency(graph, rows, k, n, pool)
 
     s_n = len(ks) + steps
     nrm = np.empty((len(at), s_n, 3))
@@ -193,8 +254,17 @@ def multiscale_fits(points: np.ndarray, reference: np.ndarray, *, noise: float, 
     size = np.log(np.asarray([k / ks[0] for k in ks] + [2.0 + s for s in range(steps)]))
 
     def describe(j, moments):  # one fit's moments (B, 10) at the queries -> its normal and numbers
-        for c0 in range(0, len(at), _ROWS):
-            describe_rows(j, slice(c0, c0 + _ROWS), moments[c0: c0 + _ROWS])
+        step = max(1, min(_ROWS // threads, -(-len(at) // threads)))  # the threads' temporaries: _ROWS rows
+
+        def one(c0):
+            describe_rows(j, slice(c0, c0 + step), moments[c0: c0 + step])
+
+        starts = range(0, len(at), step)
+        if pool is None:
+            for c0 in starts:
+                one(c0)
+        else:
+            list(pool.map(one, starts))
 
     def describe_rows(j, rows, m):
         ref, xa = reference[at[rows]], x[at[rows]]
@@ -234,7 +304,7 @@ def multiscale_fits(points: np.ndarray, reference: np.ndarray, *, noise: float, 
     near = adjacency(k)
     graph = None
     ctx = feats[:, g0 + 1:].reshape(n, s_n, CONTEXT_FEATURES)  # a view
-    for j in range(s_n):
+    for j in range(s_n):  # one fit at a time: all at once would hold 3 * s_n columns per point twice
         mean = (near @ nrm[:, j]) / k  # (N, 3): the fit's normals over the neighbours (all on one side)
         length = np.linalg.norm(mean, axis=1)
         cos = np.einsum("bi,bi->b", nrm[:, j], mean) / np.maximum(length, 1e-12)
