@@ -181,15 +181,23 @@ def multiscale_fits(points: np.ndarray, reference: np.ndarray, *, noise: float, 
     if context:  # the neighbours' normals are needed: describe every point, keep the wanted rows at the end
         at = np.arange(n)
     tree = cKDTree(points) if tree is None else tree
-    threads = max(1, min(_threads(workers), -(-n // int(chunk))))  # at most one per block of rows
-    if n > THREADS_MAX_POINTS:  # the threads' heaps would add to a large tile's peak memory
-        threads = 1
+    # at most one thread per block of rows; one above THREADS_MAX_POINTS (their heaps add to a large tile's peak)
+    threads = 1 if n > THREADS_MAX_POINTS else max(1, min(_threads(workers), -(-n // int(chunk))))
     pool = ThreadPoolExecutor(threads) if threads > 1 else None
     try:
         return _fits(points, reference, tree, int(chunk), workers, at, wanted, steps, context, noise, pool, threads)
     finally:
         if pool is not None:
             pool.shutdown()
+
+
+def _each(pool, fn, items) -> None:
+    """``fn(item)`` for every item: here in order without a ``pool``, else on its threads."""
+    if pool is None:
+        for item in items:
+            fn(item)
+    else:
+        list(pool.map(fn, items))
 
 
 def _threads(workers: int) -> int:
@@ -222,11 +230,7 @@ class _Adjacency:
             r0, r1 = self.rows[i]
             out[r0:r1] = self.blocks[i] @ x
 
-        if self.pool is None:
-            for i in range(len(self.blocks)):
-                one(i)
-        else:
-            list(self.pool.map(one, range(len(self.blocks))))
+        _each(self.pool, one, range(len(self.blocks)))
         return out
 
 
@@ -240,6 +244,8 @@ def _fits(points, reference, tree, chunk, workers, at, wanted, steps, context, n
     x = points - points.mean(axis=0)
     rows = [(c0, min(c0 + chunk, n)) for c0 in range(0, n, chunk)]  # the graph's blocks, one per query
     graph = [tree.query(points[r0:r1], k=kq, workers=workers)[1].reshape(-1, kq).astype(np.int32) for r0, r1 in rows]
+    if pool is None:  # one thread: one block (many small products on one thread were 20 % slower at 500K points)
+        graph, rows = [np.concatenate(graph)], [(0, n)]
     # per point: 1, x, x x^T (about the cloud's mean); sums over neighbourhoods are sparse products
     raw = np.concatenate([np.ones((n, 1)), x, np.stack([x[:, i] * x[:, j] for i, j in _PAIRS], 1)], 1)
 
@@ -259,12 +265,7 @@ def _fits(points, reference, tree, chunk, workers, at, wanted, steps, context, n
         def one(c0):
             describe_rows(j, slice(c0, c0 + step), moments[c0: c0 + step])
 
-        starts = range(0, len(at), step)
-        if pool is None:
-            for c0 in starts:
-                one(c0)
-        else:
-            list(pool.map(one, starts))
+        _each(pool, one, range(0, len(at), step))
 
     def describe_rows(j, rows, m):
         ref, xa = reference[at[rows]], x[at[rows]]
