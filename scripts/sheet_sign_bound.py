@@ -22,10 +22,6 @@ import warnings
 import numpy as np
 
 
-def _rmse(a: np.ndarray) -> float:
-    return float(np.sqrt(np.mean(np.square(a))))
-
-
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--variants", default="low,med,high")
@@ -35,7 +31,7 @@ def main(argv=None) -> int:
     ap.add_argument("--out", default=None, help="JSON file of the rows")
     a = ap.parse_args(argv)
 
-    from ocmg_o3d.eval.metrics import angle_errors
+    from ocmg_o3d.eval.metrics import angle_errors, rmse
     from ocmg_o3d.eval.protocol import list_shapes, make_variants
     from ocmg_o3d.initializer import estimate_initial_normals
     from ocmg_o3d.refine import refine_normals_array
@@ -51,9 +47,9 @@ def main(argv=None) -> int:
         for name, n in (("init", estimate_initial_normals(p, seed=a.seed)),
                         ("ocmg", refine_normals_array(p, seed=a.seed, return_confidence=False))):
             b = n * np.sign(np.sum(n * best, axis=1))[:, None]
-            row[name] = {"unoriented": _rmse(angle_errors(n[idx], g[idx], oriented=False)),
-                         "oriented": _rmse(angle_errors(n[idx], g[idx], oriented=True)),
-                         "oriented_best_guess_signs": _rmse(angle_errors(b[idx], g[idx], oriented=True)),
+            row[name] = {"unoriented": rmse(angle_errors(n[idx], g[idx], oriented=False)),
+                         "oriented": rmse(angle_errors(n[idx], g[idx], oriented=True)),
+                         "oriented_best_guess_signs": rmse(angle_errors(b[idx], g[idx], oriented=True)),
                          "wrong_signs": float(np.mean(np.sum(n[idx] * g[idx], axis=1) < 0))}
         rows[s.variant] = row
         print(s.variant, json.dumps(row), flush=True)
