@@ -482,7 +482,7 @@ def _parser() -> argparse.ArgumentParser:
     dn.add_argument("--viewpoint", default=None, help="sensor x,y,z, 'up' or 'none' (default: the file's)")
     dn.set_defaults(func=_denoise)
     b = sub.add_parser("bench", help="benchmark estimators on the protocol")
-    b.add_argument("--shapes", default="test", help="train | test | analytic | FOLDER[:split]")
+    b.add_argument("--shapes", default="test", help="train | test | analytic | hard | FOLDER[:split]")
     b.add_argument("--names", default="", help="comma-separated subset of shape names")
     b.add_argument("--limit", type=int, default=0, help="only the first N shapes")
     b.add_argument("--estimators", default="o3d-k30,o3d-pca112-mst10,init")

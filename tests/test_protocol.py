@@ -152,3 +152,74 @@ def test_list_shapes_analytic_and_errors(tmp_path):
         protocol.list_shapes(str(tmp_path))
     with pytest.raises(ValueError, match="unknown variants"):
         next(protocol.make_variants("sphere_analytic", ("loud",)))
+
+
+def _inside_hard(name: str, x: np.ndarray) -> np.ndarray:
+    """Exact inside test of each hard shape's solid (for the orientation check below)."""
+    if name == "shell_analytic":
+        r = np.linalg.norm(x, axis=1)
+        return (r < 1.0) & (r > 0.97)
+    if name == "gap_analytic":  # two boxes 1.6 x 1.6 x 0.36 rounded by 0.02, centres at z = +-0.215
+        out = np.zeros(len(x), bool)
+        for z in (0.215, -0.215):
+            d = np.clip(np.abs(x - (0, 0, z)) - (0.8, 0.8, 0.18), 0, None)
+            out |= np.linalg.norm(d, axis=1) < 0.02
+        return out
+    if name == "holed_plate_analytic":
+        c = np.array([(a, b) for a in (-0.6, 0, 0.6) for b in (-0.6, 0, 0.6)])
+        d2 = ((x[:, None, :2] - c[None]) ** 2).sum(-1)
+        return (np.abs(x[:, :2]) < 1).all(1) & (np.abs(x[:, 2]) < 0.1) & (d2 > 0.22 ** 2).all(1)
+    if name == "small_spheres_analytic":
+        r = np.array([0.5, 0.25, 0.12, 0.06, 0.03])
+        c = np.concatenate([[0.0], np.cumsum(r[:-1] + r[1:] + 0.1)])
+        d = np.linalg.norm(x[:, None, :] - np.c_[c, np.zeros((5, 2))][None], axis=2)
+        return (d < r).any(1)
+    raise KeyError(name)
+
+
+@pytest.mark.parametrize("name", shapes.HARD_SHAPES)
+def test_hard_shapes_on_the_surface_with_outward_normals(name):
+    shp = shapes.analytic_shape(name)
+    p, n = shp.sample(50_000, np.random.default_rng(0))
+    assert np.allclose(np.linalg.norm(n, axis=1), 1)
+    lo, hi = shp.bbox
+    assert (p >= lo - 1e-9).all() and (p <= hi + 1e-9).all()
+    # a step of 1e-5 along the normal leaves the solid, a step against it enters: on the surface, facing out
+    eps = 1e-5
+    out_ok, in_ok = ~_inside_hard(name, p + eps * n), _inside_hard(name, p - eps * n)
+    assert out_ok.all() and in_ok.all(), (f"{name}: {int((~out_ok).sum())} points whose normal enters the solid, "
+                                          f"{int((~in_ok).sum())} off the surface or inward")
+    assert len(np.unique(p, axis=0)) == len(p)
+    # seeded: the same seed gives the same points
+    q, _ = shp.sample(50_000, np.random.default_rng(0))
+    assert np.array_equal(p, q)
+
+
+@pytest.mark.parametrize("name, volume", [
+    ("holed_plate_analytic", (4 - 9 * np.pi * 0.22 ** 2) * 0.2),
+    ("small_spheres_analytic", 4 / 3 * np.pi * np.sum(np.array([0.5, 0.25, 0.12, 0.06, 0.03]) ** 3)),
+    ("gap_analytic", 2 * (1.6 * 1.6 * 0.36 + 2 * 0.02 * (1.6 * 1.6 + 2 * 1.6 * 0.36)
+                          + np.pi * 0.02 ** 2 * (2 * 1.6 + 0.36) + 4 / 3 * np.pi * 0.02 ** 3)),
+])
+def test_hard_shapes_uniform_by_area(name, volume):
+    # divergence theorem: volume = area * mean(p . n) / 3 holds only if the points are uniform by area
+    shp = shapes.analytic_shape(name)
+    p, n = shp.sample(400_000, np.random.default_rng(1))
+    area = {"holed_plate_analytic": 2 * (4 - 9 * np.pi * 0.22 ** 2) + 1.6 + 9 * 2 * np.pi * 0.22 * 0.2,
+            "small_spheres_analytic": 4 * np.pi * np.sum(np.array([0.5, 0.25, 0.12, 0.06, 0.03]) ** 2),
+            "gap_analytic": 2 * (4 * np.pi * 0.02 ** 2 + 2 * np.pi * 0.02 * (1.6 + 1.6 + 0.36)
+                                 + 2 * (1.6 * 1.6 + 2 * 1.6 * 0.36))}[name]
+    est = area * np.mean(np.einsum("ij,ij->i", p, n)) / 3
+    assert est == pytest.approx(volume, rel=0.01), f"{name}: volume from the samples {est:.4f} vs {volume:.4f}"
+
+
+def test_hard_shell_area_split():
+    p, _ = shapes.analytic_shape("shell_analytic").sample(200_000, np.random.default_rng(2))
+    outer = np.linalg.norm(p, axis=1) > 0.985
+    assert outer.mean() == pytest.approx(1 / (1 + 0.97 ** 2), abs=0.005), f"outer share {outer.mean():.4f}"
+
+
+def test_hard_shape_set_is_listed_apart_from_the_analytic_one():
+    hard = [s.name for s in protocol.list_shapes("hard")]
+    assert hard == list(shapes.HARD_SHAPES) and len(hard) == 4, hard
+    assert not set(hard) & {s.name for s in protocol.list_shapes("analytic")}

@@ -20,7 +20,7 @@ from typing import Iterator, Sequence
 
 import numpy as np
 
-from .shapes import ANALYTIC_SHAPES, AnalyticShape, analytic_shape
+from .shapes import ANALYTIC_SHAPES, HARD_SHAPES, AnalyticShape, analytic_shape
 
 __all__ = [
     "VARIANTS", "NOISE_LEVELS", "EVAL_SEED", "Sample", "MeshShape",
@@ -288,6 +288,7 @@ def list_shapes(spec: str = "test", *, names: Sequence[str] | None = None) -> li
     spec : str, default "test"
         ``"train"`` / ``"test"``: that split of the default mesh folder
         (``MANIFEST.tsv``); ``"analytic"``: the built-in analytic shapes;
+        ``"hard"``: the harder analytic shapes (:data:`~ocmg_o3d.eval.shapes.HARD_SHAPES`);
         otherwise a folder of meshes (its ``MANIFEST.tsv`` is used when
         present, and ``folder:split`` selects a split).
     names : sequence of str, optional
@@ -297,8 +298,8 @@ def list_shapes(spec: str = "test", *, names: Sequence[str] | None = None) -> li
     -------
     list of MeshShape or AnalyticShape
     """
-    if spec == "analytic":
-        shapes = [analytic_shape(n) for n in ANALYTIC_SHAPES]
+    if spec in ("analytic", "hard"):
+        shapes = [analytic_shape(n) for n in (ANALYTIC_SHAPES if spec == "analytic" else HARD_SHAPES)]
     else:
         split = None
         if spec in ("train", "test"):

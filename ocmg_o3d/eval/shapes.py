@@ -4,6 +4,12 @@ These give every user a benchmark and the test-suite a ground truth without
 any third-party mesh. The rounded cubes follow PCPNet's ``sample_analytic.m``:
 the surface at distance ``r`` from an axis-aligned box with side lengths
 ``L`` (a sphere for ``L = 0``, a capsule for ``L = [2, 0, 0]``).
+
+:data:`HARD_SHAPES` are harder than the benchmark's splits and were never used
+to train or choose anything: walls close to each other (a hollow sphere whose
+wall is 1.5 % of its diameter thick; two boxes across a gap of the same width,
+0.03), a plate of genus 9 with sharp edges, and five spheres side by side whose
+radii fall from 0.5 to 0.03.
 """
 
 from __future__ import annotations
@@ -13,7 +19,8 @@ from typing import Callable
 
 import numpy as np
 
-__all__ = ["AnalyticShape", "ANALYTIC_SHAPES", "analytic_shape", "sample_rounded_box", "sample_torus"]
+__all__ = ["AnalyticShape", "ANALYTIC_SHAPES", "HARD_SHAPES", "analytic_shape", "sample_rounded_box", "sample_torus",
+           "sample_holed_plate"]
 
 
 def _unit_vectors(rng: np.random.Generator, n: int) -> np.ndarray:
@@ -106,6 +113,81 @@ def sample_torus(n: int, R: float, r: float, rng: np.random.Generator):
     return core + r * nrm, nrm
 
 
+def _sample_sphere(n: int, centre, radius: float, sign: float, rng: np.random.Generator):
+    u = _unit_vectors(rng, n)
+    return np.asarray(centre, dtype=np.float64) + radius * u, sign * u
+
+
+def _sample_union(n: int, parts, rng: np.random.Generator):
+    """Sample ``n`` points uniformly by area on disjoint parts ``[(area, sampler(m, rng)), ...]``.
+
+    The parts are drawn per point (so the points come in random order) and
+    each part's sampler fills its share.
+    """
+    areas = np.array([a for a, _ in parts], dtype=np.float64)
+    part = rng.choice(len(parts), size=n, p=areas / areas.sum())
+    pts = np.empty((n, 3))
+    nrm = np.empty((n, 3))
+    for i, (_, draw) in enumerate(parts):
+        sel = part == i
+        if sel.any():
+            pts[sel], nrm[sel] = draw(int(sel.sum()), rng)
+    return pts, nrm
+
+
+def _rounded_box_area(r: float, L) -> float:
+    L = np.asarray(L, dtype=np.float64)
+    return float(4 * np.pi * r * r + 2 * np.pi * r * L.sum() + 2 * (L[0] * L[1] + L[1] * L[2] + L[2] * L[0]))
+
+
+def sample_holed_plate(n: int, half: float, thickness: float, centres, radius: float, rng: np.random.Generator):
+    """Sample ``n`` points uniformly by area on a square plate with round through holes.
+
+    The plate is ``[-half, half]^2 x [-thickness / 2, thickness / 2]`` with
+    vertical cylindrical holes of ``radius`` at ``centres`` ``(H, 2)`` (they
+    must not overlap each other or the rim): genus ``H``, sharp 90 deg edges.
+
+    Returns
+    -------
+    points, normals : ndarray, shape (n, 3), float64
+        Surface points and exact outward unit normals (into the hole on a
+        hole's wall).
+    """
+    c = np.asarray(centres, dtype=np.float64).reshape(-1, 2)
+    t = thickness / 2
+
+    def faces(m, rng):  # top and bottom, outside the holes (rejection)
+        out = np.empty((0, 2))
+        while len(out) < m:
+            xy = rng.uniform(-half, half, size=(2 * (m - len(out)) + 16, 2))
+            d2 = ((xy[:, None, :] - c[None]) ** 2).sum(-1)
+            out = np.concatenate([out, xy[(d2 > radius * radius).all(axis=1)]])
+        s = rng.choice([-1.0, 1.0], m)
+        nn = np.zeros((m, 3))
+        nn[:, 2] = s
+        return np.c_[out[:m], s * t], nn
+
+    def rim(m, rng):  # the four outer sides
+        side = rng.integers(0, 4, m)
+        axis, sgn = side % 2, np.where(side < 2, 1.0, -1.0)
+        p = np.c_[rng.uniform(-half, half, (m, 2)), rng.uniform(-t, t, m)]
+        p[np.arange(m), axis] = sgn * half
+        nn = np.zeros((m, 3))
+        nn[np.arange(m), axis] = sgn
+        return p, nn
+
+    def walls(m, rng):  # the holes' walls; the material's outward normal points to the hole's axis
+        h = rng.integers(0, len(c), m)
+        a = rng.uniform(0, 2 * np.pi, m)
+        u = np.c_[np.cos(a), np.sin(a), np.zeros(m)]
+        p = np.c_[c[h] + radius * u[:, :2], rng.uniform(-t, t, m)]
+        return p, -u
+
+    a_faces = 2 * (4 * half * half - len(c) * np.pi * radius * radius)
+    parts = [(a_faces, faces), (4 * 2 * half * thickness, rim), (len(c) * 2 * np.pi * radius * thickness, walls)]
+    return _sample_union(n, parts, rng)
+
+
 @dataclass(frozen=True)
 class AnalyticShape:
     """A named analytic surface.
@@ -152,8 +234,56 @@ def _build() -> dict:
     return {s.name: s for s in shapes}
 
 
+def _shell(name: str, r_out: float, r_in: float) -> AnalyticShape:
+    parts = [(4 * np.pi * r_out ** 2, lambda m, rng: _sample_sphere(m, (0, 0, 0), r_out, 1.0, rng)),
+             (4 * np.pi * r_in ** 2, lambda m, rng: _sample_sphere(m, (0, 0, 0), r_in, -1.0, rng))]
+    ext = np.full(3, r_out)
+    return AnalyticShape(name, lambda n, rng: _sample_union(n, parts, rng), (-ext, ext))
+
+
+def _gap(name: str, r: float, L, gap: float) -> AnalyticShape:
+    L = np.asarray(L, dtype=np.float64)
+    dz = L[2] / 2 + r + gap / 2  # each box's centre; the faces across the gap are ``gap`` apart
+
+    def box(z):
+        return lambda m, rng: (lambda p, q: (p + (0.0, 0.0, z), q))(*sample_rounded_box(m, r, L, rng))
+
+    a = _rounded_box_area(r, L)
+    ext = np.array([L[0] / 2 + r, L[1] / 2 + r, dz + L[2] / 2 + r])
+    return AnalyticShape(name, lambda n, rng: _sample_union(n, [(a, box(dz)), (a, box(-dz))], rng), (-ext, ext))
+
+
+def _holed(name: str, half: float, thickness: float, grid, radius: float) -> AnalyticShape:
+    centres = np.array([(x, y) for x in grid for y in grid], dtype=np.float64)
+    ext = np.array([half, half, thickness / 2])
+    return AnalyticShape(name, lambda n, rng: sample_holed_plate(n, half, thickness, centres, radius, rng),
+                         (-ext, ext))
+
+
+def _spheres(name: str, radii, gap: float) -> AnalyticShape:
+    radii = np.asarray(radii, dtype=np.float64)
+    x = np.concatenate([[0.0], np.cumsum(radii[:-1] + radii[1:] + gap)])
+    parts = [(4 * np.pi * r * r, (lambda c, r: lambda m, rng: _sample_sphere(m, (c, 0, 0), r, 1.0, rng))(c, r))
+             for c, r in zip(x, radii)]
+    lo, hi = np.array([-radii[0], -radii[0], -radii[0]]), np.array([x[-1] + radii[-1], radii[0], radii[0]])
+    return AnalyticShape(name, lambda n, rng: _sample_union(n, parts, rng), (lo, hi))
+
+
+def _build_hard() -> dict:
+    shapes = [
+        _shell("shell_analytic", 1.0, 0.97),
+        _gap("gap_analytic", 0.02, [1.6, 1.6, 0.36], 0.03),
+        _holed("holed_plate_analytic", 1.0, 0.2, (-0.6, 0.0, 0.6), 0.22),
+        _spheres("small_spheres_analytic", (0.5, 0.25, 0.12, 0.06, 0.03), 0.1),
+    ]
+    return {s.name: s for s in shapes}
+
+
 #: Names of the built-in analytic shapes (PCPNet's five plus a torus).
 ANALYTIC_SHAPES = tuple(_build())
+
+#: Names of the harder analytic shapes (shape set ``"hard"``): never used for training or for any choice.
+HARD_SHAPES = tuple(_build_hard())
 
 
 def analytic_shape(name: str) -> AnalyticShape:
@@ -164,7 +294,7 @@ def analytic_shape(name: str) -> AnalyticShape:
     KeyError
         With the list of known names.
     """
-    shapes = _build()
+    shapes = {**_build(), **_build_hard()}
     if name not in shapes:
         raise KeyError(f"unknown analytic shape {name!r}; known: {', '.join(shapes)}")
     return shapes[name]
