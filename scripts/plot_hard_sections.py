@@ -34,6 +34,7 @@ def main(argv=None) -> int:
     from ocmg_o3d import estimate_initial_normals, refine_normals_array
     from ocmg_o3d.eval import protocol
     from ocmg_o3d.eval.bench import get_estimator
+    from ocmg_o3d.eval.metrics import angle_errors, rmse
 
     names = [s for s in a.shapes.split(",") if s]
     o3d = get_estimator(f"o3d-k{a.o3d_k}")
@@ -48,12 +49,11 @@ def main(argv=None) -> int:
                        "ocmg (refined)": refine_normals_array(s.points, init=init, seed=a.seed)[0]}
         cut = np.abs(s.points[:, 1]) < a.slab
         for ax, (label, n) in zip(row, normals.items()):
-            err = np.degrees(np.arccos(np.clip(np.einsum("ij,ij->i", n, s.normals), -1, 1)))
-            rmse = float(np.sqrt(np.mean(err ** 2)))
+            err = angle_errors(n, s.normals, oriented=True)
             sc = ax.scatter(s.points[cut, 0], s.points[cut, 2], c=err[cut], cmap="coolwarm", vmin=0, vmax=180,
                             s=1.5, linewidths=0)
             ax.set_aspect("equal")
-            ax.set_title(f"{name} {a.variant}: {label}\noriented RMSE {rmse:.1f} deg (all points)", fontsize=9)
+            ax.set_title(f"{name} {a.variant}: {label}\noriented RMSE {rmse(err):.1f} deg (all points)", fontsize=9)
             ax.set_xticks([])
             ax.set_yticks([])
         fig.colorbar(sc, ax=row.tolist(), shrink=0.8, label="oriented error (deg)")

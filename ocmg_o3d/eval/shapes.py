@@ -15,6 +15,7 @@ radii fall from 0.5 to 0.03.
 from __future__ import annotations
 
 from dataclasses import dataclass
+from functools import partial
 from typing import Callable
 
 import numpy as np
@@ -113,9 +114,14 @@ def sample_torus(n: int, R: float, r: float, rng: np.random.Generator):
     return core + r * nrm, nrm
 
 
-def _sample_sphere(n: int, centre, radius: float, sign: float, rng: np.random.Generator):
+def _sample_sphere(n: int, rng: np.random.Generator, *, centre, radius: float, sign: float = 1.0):
     u = _unit_vectors(rng, n)
     return np.asarray(centre, dtype=np.float64) + radius * u, sign * u
+
+
+def _sample_shifted_box(n: int, rng: np.random.Generator, *, r: float, lengths, shift):
+    p, q = sample_rounded_box(n, r, lengths, rng)
+    return p + np.asarray(shift, dtype=np.float64), q
 
 
 def _sample_union(n: int, parts, rng: np.random.Generator):
@@ -235,8 +241,8 @@ def _build() -> dict:
 
 
 def _shell(name: str, r_out: float, r_in: float) -> AnalyticShape:
-    parts = [(4 * np.pi * r_out ** 2, lambda m, rng: _sample_sphere(m, (0, 0, 0), r_out, 1.0, rng)),
-             (4 * np.pi * r_in ** 2, lambda m, rng: _sample_sphere(m, (0, 0, 0), r_in, -1.0, rng))]
+    parts = [(4 * np.pi * r_out ** 2, partial(_sample_sphere, centre=(0, 0, 0), radius=r_out)),
+             (4 * np.pi * r_in ** 2, partial(_sample_sphere, centre=(0, 0, 0), radius=r_in, sign=-1.0))]
     ext = np.full(3, r_out)
     return AnalyticShape(name, lambda n, rng: _sample_union(n, parts, rng), (-ext, ext))
 
@@ -244,13 +250,10 @@ def _shell(name: str, r_out: float, r_in: float) -> AnalyticShape:
 def _gap(name: str, r: float, L, gap: float) -> AnalyticShape:
     L = np.asarray(L, dtype=np.float64)
     dz = L[2] / 2 + r + gap / 2  # each box's centre; the faces across the gap are ``gap`` apart
-
-    def box(z):
-        return lambda m, rng: (lambda p, q: (p + (0.0, 0.0, z), q))(*sample_rounded_box(m, r, L, rng))
-
     a = _rounded_box_area(r, L)
+    parts = [(a, partial(_sample_shifted_box, r=r, lengths=L, shift=(0.0, 0.0, z))) for z in (dz, -dz)]
     ext = np.array([L[0] / 2 + r, L[1] / 2 + r, dz + L[2] / 2 + r])
-    return AnalyticShape(name, lambda n, rng: _sample_union(n, [(a, box(dz)), (a, box(-dz))], rng), (-ext, ext))
+    return AnalyticShape(name, lambda n, rng: _sample_union(n, parts, rng), (-ext, ext))
 
 
 def _holed(name: str, half: float, thickness: float, grid, radius: float) -> AnalyticShape:
@@ -263,8 +266,7 @@ def _holed(name: str, half: float, thickness: float, grid, radius: float) -> Ana
 def _spheres(name: str, radii, gap: float) -> AnalyticShape:
     radii = np.asarray(radii, dtype=np.float64)
     x = np.concatenate([[0.0], np.cumsum(radii[:-1] + radii[1:] + gap)])
-    parts = [(4 * np.pi * r * r, (lambda c, r: lambda m, rng: _sample_sphere(m, (c, 0, 0), r, 1.0, rng))(c, r))
-             for c, r in zip(x, radii)]
+    parts = [(4 * np.pi * r * r, partial(_sample_sphere, centre=(c, 0, 0), radius=r)) for c, r in zip(x, radii)]
     lo, hi = np.array([-radii[0], -radii[0], -radii[0]]), np.array([x[-1] + radii[-1], radii[0], radii[0]])
     return AnalyticShape(name, lambda n, rng: _sample_union(n, parts, rng), (lo, hi))
 
