@@ -28,7 +28,15 @@ Pipeline, all in float64 on a recentred, unit-diagonal copy of the points:
    one of them wrong. The output normals are cut into regions joined by
    confident, agreeing, along-surface neighbour pairs; whole regions are
    flipped while that raises the agreement with their neighbours, and each
-   component is made to point outward again (step 5);
+   component is made to point outward again (step 5). On components that
+   enclose a volume, signs across thin walls and narrow gaps follow
+   (:func:`ocmg_o3d.walls.wall_signs`): the two sides of a solid wall, or the
+   faces of two solids across a gap, a few point spacings apart, are joined
+   by the MST and get the same sign, where on a closed surface they face
+   opposite ways; pairs that jump from one sheet to the other far above the
+   noise sign the sheets apart, kept only where that satisfies almost every
+   coupling. It also runs where the noise statistic is above 0.28 but the
+   statistic of 8 neighbours (within one side of a wall) is not;
 8. Poisson sign check (``poisson_signs=True``, the default;
    :mod:`ocmg_o3d.poisson_check`), on clouds whose noise statistic is at most
    0.28 and whose components all enclose a volume: the Poisson surface of a
@@ -80,6 +88,11 @@ _REPAIR_K = 10
 _REPAIR_MIN_DOT = 0.9
 _REPAIR_MAX_ACROSS = 0.5
 _REPAIR_CHUNK = 1 << 20
+#: signs across thin walls (:mod:`ocmg_o3d.walls`) on closed components: its votes' neighbours, and the
+#: neighbours of the noise statistic that lets it run where a wall's two sides in one neighbourhood of
+#: _STAT_K read as noise (the clean hollow sphere of section 4q: 0.48 with 24 neighbours, 0.005 with 8)
+_WALL_K = 32
+_WALL_STAT_K = 8
 #: ... and the noise statistic above which it is not applied: on the train split it helped the clean,
 #: low-noise and density variants (PCA k 12-40 there) and hurt the med / high ones (k 171-273), where
 #: neighbour pairs no longer tell along-surface from across; 0.28 maps to k = 86 (choose_k)
@@ -124,7 +137,8 @@ class InitInfo:
         Components flipped to point outward after the MST (and again after
         the sign repair).
     repaired_points : int
-        Points whose sign the sign repair changed (0 with ``sign_repair=False``).
+        Points whose sign the sign repair changed, across thin walls included
+        (0 with ``sign_repair=False``).
     n_isolated : int
         Isolated points (flying pixels, strays far from everything) left out
         of the estimate; each took its nearest other point's normal. The
@@ -303,8 +317,9 @@ def repair_signs(points: np.ndarray, normals: np.ndarray, *, k: int = _REPAIR_K,
         coo_matrix((np.ones(int(joined.sum())), (rows[joined], cols[joined])), shape=(n, n)), directed=False)
     ra, rb = region[rows], region[cols]
     between = ra != rb
-    # pairs across a wall carry no vote: there, agreeing signs are wrong on a thin solid wall and right
-    # across a thin gap, which local geometry cannot tell apart
+    # pairs across a wall carry no vote here: in an open scene (a board in front of a wall) agreeing signs are
+    # right, on a closed surface wrong (the sides of a solid wall, and faces across a gap between solids, face
+    # apart), which local geometry cannot tell; closed components get those votes in ocmg_o3d.walls
     along = across[between] < _REPAIR_MAX_ACROSS
     weight = np.abs(dot[between]) ** 4 * (1.0 - across[between]) ** 2 * np.sign(dot[between]) * along
     coupling = coo_matrix((weight, (ra[between], rb[between])), shape=(n_reg, n_reg)).tocsr()
@@ -433,8 +448,10 @@ def estimate_initial_normals(points, *, viewpoint=None, k: int | None = None, k_
         after the MST (:func:`repair_signs`); mainly walls thinner than the
         guide's neighbourhood. Applied only when the noise statistic is at
         most 0.28 (PCA ``k`` of about 86 or less), below which it helped on
-        the train split and above which it hurt. ``False`` gives the
-        initialiser the shipped model was trained with.
+        the train split and above which it hurt. Then, on components that
+        enclose a volume, the signs across thin walls and narrow gaps
+        (:func:`ocmg_o3d.walls.wall_signs`; step 7 of the module's notes).
+        ``False`` gives the initialiser the shipped model was trained with.
     poisson_signs : bool, default True
         Check the signs against a Poisson surface fitted from them
         (:mod:`ocmg_o3d.poisson_check`) and reverse the points that disagree
@@ -550,23 +567,30 @@ class _Oriented:
     ``rays``: unit directions toward the sensor of the points whose sign a sensor decided (a given
     viewpoint, or the origin of a cloud stored in its sensor's frame), zero rows elsewhere; ``None``
     when no point was. ``guess``: points whose global sign is a guess (open surfaces, no sensor).
+    ``across``: the signs (+1 / -1) the passes across thin walls (:mod:`ocmg_o3d.walls`) gave each point,
+    ``None`` when none ran: ``normals * across`` has the sides of each wall agreeing again, as the MST left
+    them (the network was trained on such signs; the refiner gives them back after).
     """
 
     normals: np.ndarray
     info: InitInfo
     rays: np.ndarray | None
     guess: np.ndarray
+    across: np.ndarray | None = None
 
 
 def _initial_normals(pts: np.ndarray, *, k: int | None = None, k_mst: int | None = None,
                      k_orient: int | None = None, sign_repair: bool = True, seed: int = 0,
                      rays: np.ndarray | None = None, drop_isolated: bool = True,
-                     origin_rule: bool = True, poisson_signs: bool = False) -> _Oriented:
+                     origin_rule: bool = True, poisson_signs: bool = False, wall_signs: bool = True) -> _Oriented:
     """:func:`estimate_initial_normals` on validated input: points finite ``(N, 3) float64``, N >= 3,
     spanning a plane; ``rays`` ``None`` or unit ``(N, 3)`` directions toward each point's sensor.
 
     ``origin_rule=False``: never take the origin as the sensor (a tile of a larger cloud: whether the
     origin saw it is a question about the whole cloud).
+
+    ``wall_signs=False``: no signs across thin walls (:func:`ocmg_o3d.walls.wall_signs`; the initialiser
+    before 2026-12-21, kept for the ablation).
 
     With ``drop_isolated``, isolated points (:func:`_isolated`) are left out:
     the others get the normals they would get without them, each isolated
@@ -588,8 +612,8 @@ def _initial_normals(pts: np.ndarray, *, k: int | None = None, k_mst: int | None
         if iso.any():
             sub = _initial_normals(pts[~iso], k=k, k_mst=k_mst, k_orient=k_orient, sign_repair=sign_repair,
                                    seed=seed, rays=None if rays is None else rays[~iso], origin_rule=origin_rule,
-                                   poisson_signs=poisson_signs)
-            normals, guess = fill_isolated(pts, ~iso, sub.normals, sub.guess)
+                                   poisson_signs=poisson_signs, wall_signs=wall_signs)
+            normals, guess, across = fill_isolated(pts, ~iso, sub.normals, sub.guess, sub.across)
             out_rays = None
             if rays is not None:
                 out_rays = rays
@@ -598,7 +622,7 @@ def _initial_normals(pts: np.ndarray, *, k: int | None = None, k_mst: int | None
                 out_rays = np.zeros((len(pts), 3))
                 out_rays[~iso] = sub.rays
             return _Oriented(normals, replace(sub.info, n_isolated=sub.info.n_isolated + int(iso.sum())),
-                             out_rays, guess)
+                             out_rays, guess, across)
     stat = float("nan")
     if k is None or ((sign_repair or poisson_signs) and rays is None):
         stat = noise_statistic(uq, seed=seed)
@@ -665,10 +689,35 @@ def _initial_normals(pts: np.ndarray, *, k: int | None = None, k_mst: int | None
     # the fine normals take the signs of the oriented (smoother) guide normals
     normals = face(normals, guide)
     repaired = 0
-    if sign_repair and stat <= _REPAIR_MAX_NOISE:
+    walls = closed[label] if sign_repair and wall_signs and closed.any() else None
+    # thin walls: their two sides in one neighbourhood read as noise, so the walls' pass also runs where the
+    # statistic of fewer neighbours (within one side) passes the repair's gate
+    if walls is not None and stat > _REPAIR_MAX_NOISE and noise_statistic(uq, seed=seed, k=_WALL_STAT_K) > \
+            _REPAIR_MAX_NOISE:
+        walls = None
+    wall_nbrs = across = None
+    if walls is not None:
+        from .walls import wall_signs as signs_across
+
+        wall_nbrs = np.zeros((n, min(_WALL_K, n - 1) + 1), dtype=np.int64)
+        wall_nbrs[walls] = tree.query(uq[walls], k=wall_nbrs.shape[1], workers=-1)[1]
+
+        across = np.ones(n)
+
+        def across_walls() -> None:
+            nonlocal flipped
+            signs = signs_across(uq, normals, walls, neighbors=nbrs, wall_neighbors=wall_nbrs)
+            normals[:] *= signs[:, None]
+            across[:] *= signs
+            flipped += _turn_outward(uq, normals, area, members)
+
+    if (sign_repair and stat <= _REPAIR_MAX_NOISE) or walls is not None:
         before = normals.copy()
-        normals *= repair_signs(uq, normals, neighbors=nbrs)[:, None]
-        flipped += _turn_outward(uq, normals, area, members)  # a repaired component may have turned inward
+        if stat <= _REPAIR_MAX_NOISE:
+            normals *= repair_signs(uq, normals, neighbors=nbrs)[:, None]
+            flipped += _turn_outward(uq, normals, area, members)  # a repaired component may have turned inward
+        if walls is not None:
+            across_walls()
         repaired = int(np.count_nonzero(np.einsum("ij,ij->i", normals, before) < 0))
     checked = 0
     if poisson_signs and stat <= _POISSON_MAX_NOISE and closed.all() and n >= _POISSON_MIN_POINTS:
@@ -683,6 +732,8 @@ def _initial_normals(pts: np.ndarray, *, k: int | None = None, k_mst: int | None
             # by more than 0.3 deg with it, two by more than 1 deg without)
             normals *= repair_signs(uq, normals, neighbors=nbrs)[:, None]
             flipped += _turn_outward(uq, normals, area, members)
+            if walls is not None:
+                across_walls()
             checked = int(np.count_nonzero(np.einsum("ij,ij->i", normals, before) < 0))
     open_pts = ~closed[label]
     orientation = "outward"
@@ -725,7 +776,8 @@ def _initial_normals(pts: np.ndarray, *, k: int | None = None, k_mst: int | None
     out = normals[inverse]
     info = InitInfo(k, k_mst, stat, n, int(n_comp), flipped, repaired, orientation=orientation,
                     open_points=int(open_pts[inverse].sum()), poisson_points=checked)
-    return _Oriented(out, info, out_rays, guess[inverse])
+    return _Oriented(out, info, out_rays, guess[inverse], None if across is None or (across > 0).all() else
+                     across[inverse])
 
 
 def _own_frame(points: np.ndarray) -> np.ndarray:

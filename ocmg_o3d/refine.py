@@ -393,15 +393,23 @@ def _refine_cloud(pts, init, net, mode, batch_size, seed, flip_margin, progress,
         if res[-1] is not None:
             res[-1][iso] = 0.0
         return res
-    guess = None
+    guess = across = None
     check = False  # the Poisson check of the refined signs (noisy closed clouds, built-in initialiser)
     if init is None:
         from .initializer import refined_check_due
 
         oriented = _initial_normals(pts, seed=seed, rays=rays, drop_isolated=False, origin_rule=origin_rule,
                                     poisson_signs=poisson_signs)
-        init, rays, guess = oriented.normals, oriented.rays, oriented.guess
+        init, rays, guess, across = oriented.normals, oriented.rays, oriented.guess, oriented.across
+        if across is not None:
+            # the selector and the network see the sides of thin walls agreeing, as the MST left them and as in
+            # training (on the clean narrow gap of BENCHMARKS.md section 4r, unoriented 6.41 with the walls'
+            # signs, 5.34 without); the walls' signs are given back below
+            init = init * across[:, None]
         check = poisson_signs and refined_check_due(oriented.info)  # never with a sensor: not "outward"
+        # nor where the walls' pass reversed a side: its coarse surface does not resolve a thin wall (the clean
+        # hollow sphere of BENCHMARKS.md section 4r: 0.1 % of the points reversed, oriented 2.03 -> 4.83)
+        check = check and oriented.across is None
     cfg = net.config
     cloud = prepared_cloud(pts, init)
     final = None  # points whose scan selector's normal is final (config scan_selector_final)
@@ -523,12 +531,16 @@ def _refine_cloud(pts, init, net, mode, batch_size, seed, flip_margin, progress,
     if parts:
         return acc / norm[:, None], vote, conf_acc / wsum
     sign = np.where(vote < -flip_margin, -1.0, 1.0)
+    if across is not None:  # where the walls' pass reversed a side, its sign is final (the network saw the other)
+        sign[across < 0] = 1.0
     normals = acc / norm[:, None] * sign[:, None]
     if n < MIN_PATCHES * cfg.n_patch:  # too few points for the patches the network was trained on
         normals = init * sign[:, None]
     if final is not None:  # the sensor gives these points' signs below
         normals[final] = init[final]
     conf = np.clip(np.abs(vote), 0.0, 1.0) if confidence else None
+    if across is not None:
+        normals *= across[:, None]
     if check:
         from .poisson_check import refined_signs
 

@@ -1,0 +1,85 @@
+"""Signs across thin walls and narrow gaps (ocmg_o3d.walls), against analytic shapes with exact normals."""
+
+import numpy as np
+import pytest
+from scipy.sparse import csr_matrix
+from scipy.spatial import cKDTree
+
+from ocmg_o3d import initializer
+from ocmg_o3d.eval.shapes import _gap, _shell
+from ocmg_o3d.initializer import estimate_initial_normals
+from ocmg_o3d.walls import _synchronise, wall_signs
+
+
+def _wrong(normals, truth):
+    return float((np.einsum("ij,ij->i", normals, truth) < 0).mean())
+
+
+def _neighbours(p):
+    tree = cKDTree(p)
+    return tree.query(p, k=11)[1], tree.query(p, k=33)[1]
+
+
+def test_the_initialiser_orients_both_sides_of_a_thin_hollow_sphere():
+    # wall 0.05 (about 1.5 point spacings of 0.034 at 20K points): the MST joins its sides and reverses one
+    p, truth = _shell("shell", 1.0, 0.95).sample(20_000, np.random.default_rng(0))
+    before = initializer._initial_normals(p, seed=0, poisson_signs=True, wall_signs=False).normals
+    assert _wrong(before, truth) > 0.4, f"the case no longer needs the walls' pass ({_wrong(before, truth):.3f})"
+    normals, info = estimate_initial_normals(p, return_info=True)
+    assert _wrong(normals, truth) <= 0.001, f"{_wrong(normals, truth):.4f} of the points reversed (bound 0.001)"
+    assert info.repaired_points > 0.4 * len(p), info
+
+
+def test_wall_signs_oppose_two_boxes_across_a_narrow_gap():
+    # exact normals with the lower box reversed (what the MST does): the signs make the boxes face apart again
+    p, truth = _gap("gap", 0.05, [1.6, 1.6, 0.36], 0.06).sample(20_000, np.random.default_rng(1))
+    lower = p[:, 2] < 0
+    given = np.where(lower[:, None], -truth, truth)
+    nbrs, wide = _neighbours(p)
+    s = wall_signs(p, given, np.ones(len(p), dtype=bool), neighbors=nbrs, wall_neighbors=wide)
+    out = given * s[:, None]
+    wrong = min(_wrong(out, truth), _wrong(out, -truth))  # the global sign is the caller's (turn outward)
+    assert wrong <= 0.001, f"{wrong:.4f} of the points on the wrong side (bound 0.001)"
+    again = wall_signs(p, given, np.ones(len(p), dtype=bool), neighbors=nbrs, wall_neighbors=wide)
+    np.testing.assert_array_equal(s, again)
+
+
+def test_wall_signs_leave_consistent_noisy_and_open_surfaces_alone():
+    rng = np.random.default_rng(2)
+    u = rng.normal(size=(20_000, 3))
+    u /= np.linalg.norm(u, axis=1, keepdims=True)
+    p = u * (1.0 + rng.normal(scale=0.01, size=(len(u), 1)))  # a noisy sphere: no second sheet
+    nbrs, wide = _neighbours(p)
+    s = wall_signs(p, u, np.ones(len(p), dtype=bool), neighbors=nbrs, wall_neighbors=wide)
+    assert (s == 1).all(), f"{int((s < 0).sum())} signs changed on a single noisy sheet"
+    # a thin wall's points, but marked open (a depth frame: a board in front of a wall faces the same way)
+    q, truth = _shell("shell", 1.0, 0.95).sample(20_000, np.random.default_rng(0))
+    nbrs, wide = _neighbours(q)
+    assert (wall_signs(q, np.abs(truth), np.zeros(len(q), dtype=bool), neighbors=nbrs) == 1).all()
+
+
+@pytest.mark.parametrize("weights,expect", [
+    # a chain whose links all want opposite signs: satisfied exactly by alternating signs
+    ({(0, 1): -1.0, (1, 2): -1.0, (2, 3): -1.0}, [1, -1, 1, -1]),
+    # a frustrated triangle (every link wants opposite signs): a third is left unsatisfied, so nothing changes
+    ({(0, 1): -1.0, (1, 2): -1.0, (0, 2): -1.0}, [1, 1, 1]),
+])
+def test_synchronise_keeps_only_unfrustrated_solutions(weights, expect):
+    n = len(expect)
+    j = np.zeros((n, n))
+    for (a, b), w in weights.items():
+        j[a, b] = j[b, a] = w
+    s = _synchronise(csr_matrix(j), np.ones(n))
+    assert np.array_equal(s, expect) or np.array_equal(-s, expect), f"signs {s}, expected {expect} up to sign"
+
+
+def test_refined_normals_keep_the_walls_signs_on_a_thin_hollow_sphere():
+    # the network sees the sides agreeing (as trained) and the walls' signs are given back after
+    from ocmg_o3d.refine import refine_normals_array
+
+    p, truth = _shell("shell", 1.0, 0.95).sample(20_000, np.random.default_rng(0))
+    out = refine_normals_array(p, seed=0, return_confidence=False)
+    assert _wrong(out, truth) <= 0.002, f"{_wrong(out, truth):.4f} of the refined normals reversed (bound 0.002)"
+    err = np.degrees(np.arccos(np.clip(np.abs(np.einsum("ij,ij->i", out, truth)), 0.0, 1.0)))
+    rmse = float(np.sqrt(np.mean(err ** 2)))
+    assert rmse <= 2.5, f"unoriented RMSE {rmse:.2f} deg > 2.5 (measured 1.79; the initialiser 1.60)"
