@@ -2,6 +2,9 @@
 
     python scripts/plot_hard_sections.py --out benchmarks/hard_shapes/sections.png
 
+(that picture is of the code before the signs across thin walls; the same command since then draws section 4r's
+``benchmarks/walls/sections.png``.)
+
 For each shape (``--shapes``, names of :data:`ocmg_o3d.eval.shapes.HARD_SHAPES`
 or other analytic shapes) one cloud of the protocol (``--variant``, 100K
 points, ``--seed``) gets Open3D PCA+MST (``--o3d-k``), the initialiser and the
