@@ -759,6 +759,8 @@ def _initial_normals(pts: np.ndarray, *, k: int | None = None, k_mst: int | None
         # per point: a sensor saw it (at grazing incidence too, where a PCA normal tilted past the ray is a
         # few degrees off when flipped to face it, not 180)
         normals[open_pts] = face(normals[open_pts], origin - uq[open_pts])
+        if across is not None:  # the sensor decided these signs, not the walls' pass
+            across[open_pts] = 1.0
         orientation = "origin"
         out_rays = -pts / np.maximum(np.linalg.norm(pts, axis=1), np.finfo(float).tiny)[:, None]
         out_rays[~open_pts[inverse]] = 0.0  # no sensor decides a closed component's points
