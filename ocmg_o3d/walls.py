@@ -26,7 +26,7 @@ from scipy.spatial import cKDTree
 
 from .initializer import _REPAIR_CHUNK, _REPAIR_K, _REPAIR_MAX_ACROSS, _REPAIR_MIN_DOT, _WALL_K, _flip_regions
 
-__all__ = ["wall_signs", "sheet_jumps"]
+__all__ = ["wall_signs", "sheet_scale", "sheet_jumps"]
 
 #: a pair jumps between two sheets when its offset along both normals is above _JUMP_FLOOR of its length and
 #: _JUMP_NOISE times the larger of its two points' sheet scales (the median offset of their _REPAIR_K neighbours
