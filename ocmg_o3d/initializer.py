@@ -170,6 +170,20 @@ class InitInfo:
     poisson_points: int = 0
 
 
+def _wall_neighbors(tree: cKDTree, points: np.ndarray, rows: np.ndarray) -> np.ndarray:
+    """The ``_WALL_K`` nearest neighbours of the points ``rows`` (each row starting with the point itself; zeros
+    elsewhere), int32, queried in blocks: a 500K-point tile's full query would hold 0.26 GB of distances and
+    indices at once."""
+    n = len(points)
+    out = np.zeros((n, min(_WALL_K, n - 1) + 1), dtype=np.int32 if n < 2 ** 31 else np.int64)
+    idx = np.flatnonzero(rows)
+    step = max(_REPAIR_CHUNK // out.shape[1], 1)
+    for lo in range(0, len(idx), step):
+        i = idx[lo:lo + step]
+        out[i] = tree.query(points[i], k=out.shape[1], workers=-1)[1]
+    return out
+
+
 def refined_check_due(info: InitInfo) -> bool:
     """Whether the refiner checks its output's signs against a Poisson surface (:mod:`ocmg_o3d.poisson_check`):
     where the initialiser's own check is gated off by noise, on a cloud whose components all enclose a volume
@@ -699,8 +713,7 @@ def _initial_normals(pts: np.ndarray, *, k: int | None = None, k_mst: int | None
     if walls is not None:
         from .walls import wall_signs as signs_across
 
-        wall_nbrs = np.zeros((n, min(_WALL_K, n - 1) + 1), dtype=np.int64)
-        wall_nbrs[walls] = tree.query(uq[walls], k=wall_nbrs.shape[1], workers=-1)[1]
+        wall_nbrs = _wall_neighbors(tree, uq, walls)
 
         across = np.ones(n)
 

@@ -24,7 +24,8 @@ from scipy.sparse.csgraph import connected_components
 from scipy.sparse.linalg import ArpackNoConvergence, eigsh
 from scipy.spatial import cKDTree
 
-from .initializer import _REPAIR_CHUNK, _REPAIR_K, _REPAIR_MAX_ACROSS, _REPAIR_MIN_DOT, _WALL_K, _flip_regions
+from .initializer import (_REPAIR_CHUNK, _REPAIR_K, _REPAIR_MAX_ACROSS, _REPAIR_MIN_DOT, _WALL_K, _flip_regions,
+                          _wall_neighbors)
 
 __all__ = ["wall_signs", "sheet_scale", "sheet_jumps"]
 
@@ -92,6 +93,28 @@ def _pairs(neighbors: np.ndarray, idx: np.ndarray, keep: np.ndarray):
     return rows[ok], cols[ok]
 
 
+def _votes(points: np.ndarray, normals: np.ndarray, wall_neighbors: np.ndarray, idx: np.ndarray,
+           keep: np.ndarray, scale: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The votes across walls: pairs from the rows ``idx`` of ``wall_neighbors`` to points in ``keep`` that run
+    straight across and jump between sheets, with their ``n_i . n_j``; row blocks of about _REPAIR_CHUNK pairs
+    (a 500K-point tile has 16M such pairs: their offsets alone would be 0.4 GB at once)."""
+    step = max(_REPAIR_CHUNK // max(wall_neighbors.shape[1] - 1, 1), 1)
+    out_r, out_c, out_d = [], [], []
+    for lo in range(0, len(idx), step):
+        rows, cols = _pairs(wall_neighbors, idx[lo:lo + step], keep)
+        d = points[cols] - points[rows]
+        straight = np.abs(np.einsum("ij,ij->i", d, normals[rows])) > _WALL_ACROSS * np.linalg.norm(d, axis=1)
+        rows, cols = rows[straight], cols[straight]
+        dot, _, least, jump = sheet_jumps(points, normals, rows, cols, scale)
+        vote = jump & (least > _WALL_ACROSS) & (np.abs(dot) > _REPAIR_MIN_DOT)
+        out_r.append(rows[vote])
+        out_c.append(cols[vote])
+        out_d.append(dot[vote])
+    if not out_r:
+        return np.zeros(0, np.int64), np.zeros(0, np.int64), np.zeros(0)
+    return np.concatenate(out_r), np.concatenate(out_c), np.concatenate(out_d)
+
+
 def wall_signs(points: np.ndarray, normals: np.ndarray, walls: np.ndarray, *, neighbors: np.ndarray,
                wall_neighbors: np.ndarray | None = None) -> np.ndarray:
     """Per-point signs that make two sheets of a closed surface a few spacings apart face opposite ways.
@@ -146,27 +169,25 @@ def wall_signs(points: np.ndarray, normals: np.ndarray, walls: np.ndarray, *, ne
     neighbors = np.asarray(neighbors)[:, :k + 1]
     kw = int(min(_WALL_K, n - 1))
     if wall_neighbors is None:
-        wall_neighbors = np.zeros((n, kw + 1), dtype=np.int64)
-        wall_neighbors[idx] = cKDTree(points).query(points[idx], k=kw + 1, workers=-1)[1]
+        wall_neighbors = _wall_neighbors(cKDTree(points), points, walls)
     wall_neighbors = np.asarray(wall_neighbors)[:, :kw + 1]
     scale = sheet_scale(points, normals, neighbors[:, 1:], walls)
     # the votes across walls first: without any, nothing to do
-    rows, cols = _pairs(wall_neighbors, idx, walls)
-    d = points[cols] - points[rows]
-    straight = np.abs(np.einsum("ij,ij->i", d, normals[rows])) > _WALL_ACROSS * np.linalg.norm(d, axis=1)
-    rows, cols = rows[straight], cols[straight]
-    dot, _, least, jump = sheet_jumps(points, normals, rows, cols, scale)
-    vote = jump & (least > _WALL_ACROSS) & (np.abs(dot) > _REPAIR_MIN_DOT)
-    if not vote.any():
+    v_rows, v_cols, v_dot = _votes(points, normals, wall_neighbors, idx, walls, scale)
+    if not len(v_rows):
         return out
-    v_rows, v_cols, v_dot = rows[vote], cols[vote], dot[vote]
     rows, cols = _pairs(neighbors, idx, walls)
     dot, most, _, jump = sheet_jumps(points, normals, rows, cols, scale)
     along = (most < _REPAIR_MAX_ACROSS) & ~jump
     joined = along & (dot > _REPAIR_MIN_DOT)
     _, region = connected_components(
         coo_matrix((np.ones(int(joined.sum())), (rows[joined], cols[joined])), shape=(n, n)), directed=False)
-    reach = float(np.median(np.linalg.norm(points[cols] - points[rows], axis=1))) if len(rows) else 0.0
+    length = np.empty(len(rows))
+    for lo in range(0, len(rows), _REPAIR_CHUNK):
+        part = slice(lo, lo + _REPAIR_CHUNK)
+        length[part] = np.linalg.norm(points[cols[part]] - points[rows[part]], axis=1)
+    reach = float(np.median(length)) if len(rows) else 0.0
+    del length
     cell = np.floor((points - points.min(axis=0)) / max(_WALL_CELL * reach, np.finfo(float).tiny)).astype(np.int64)
     dims = cell.max(axis=0) + 1
     key = (region.astype(np.int64) * dims[0] + cell[:, 0]) * dims[1] + cell[:, 1]

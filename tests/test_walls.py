@@ -44,6 +44,24 @@ def test_wall_signs_oppose_two_boxes_across_a_narrow_gap():
     np.testing.assert_array_equal(s, again)
 
 
+def test_wall_signs_in_small_blocks_are_the_same(monkeypatch):
+    # the votes and the pairs' lengths are computed in blocks of rows (memory on large tiles): blocks of a few
+    # hundred pairs must give the signs of one block, and the blocked 32-neighbour query the full query's rows
+    from ocmg_o3d import walls
+
+    p, truth = _gap("gap", 0.05, [1.6, 1.6, 0.36], 0.06).sample(20_000, np.random.default_rng(1))
+    given = np.where((p[:, 2] < 0)[:, None], -truth, truth)
+    nbrs, wide = _neighbours(p)
+    every = np.ones(len(p), dtype=bool)
+    one = wall_signs(p, given, every, neighbors=nbrs, wall_neighbors=wide)
+    assert (one < 0).any(), "the case no longer needs the walls' pass"
+    monkeypatch.setattr(walls, "_REPAIR_CHUNK", 500)
+    monkeypatch.setattr(initializer, "_REPAIR_CHUNK", 500)
+    np.testing.assert_array_equal(wall_signs(p, given, every, neighbors=nbrs), one)
+    blocked = initializer._wall_neighbors(cKDTree(p), p, every)
+    np.testing.assert_array_equal(blocked, wide)
+
+
 def test_wall_signs_leave_consistent_noisy_and_open_surfaces_alone():
     rng = np.random.default_rng(2)
     u = rng.normal(size=(20_000, 3))
