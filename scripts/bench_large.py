@@ -2,8 +2,10 @@
 
     python scripts/bench_large.py --sizes 100000,1000000 --out benchmarks/large_clouds.md
 
-The cloud is the analytic torus with low noise (exact normals, so errors are
-reported too), sampled at each size. Every run is a fresh subprocess, so
+The cloud is the analytic torus with low noise by default (``--shape`` and
+``--variant`` pick another built-in analytic shape, e.g. ``gap_analytic`` /
+``clean``, where the initialiser's sign passes run; exact normals, so errors
+are reported too), sampled at each size. Every run is a fresh subprocess, so
 its peak RSS (``ru_maxrss``) is its own: data generation included, which is
 part of what a user holds in memory anyway. Open3D PCA+MST (k=30) runs in
 its own subprocess at the sizes in ``--o3d-sizes`` as the reference.
@@ -20,8 +22,8 @@ CHILD = r"""
 import json, resource, sys, time
 import numpy as np
 from ocmg_o3d.eval import metrics, protocol
-n, method, tile = int(sys.argv[1]), sys.argv[2], sys.argv[3]
-(s,) = protocol.make_variants("torus_analytic", ("low",), n_points=n, seed=0)
+n, method, tile, shape, variant = int(sys.argv[1]), sys.argv[2], sys.argv[3], sys.argv[4], sys.argv[5]
+(s,) = protocol.make_variants(shape, (variant,), n_points=n, seed=0)
 t0 = time.perf_counter()
 if method == "ocmg":
     from ocmg_o3d.refine import refine_normals_array
@@ -43,6 +45,8 @@ def main(argv=None) -> int:
     ap.add_argument("--sizes", default="100000,1000000")
     ap.add_argument("--o3d-sizes", default="100000,1000000")
     ap.add_argument("--tile", default="500000", help="max_tile_points for ocmg ('none': never tile)")
+    ap.add_argument("--shape", default="torus_analytic", help="a built-in analytic shape (exact normals)")
+    ap.add_argument("--variant", default="low", help="a protocol variant: clean, low, med, high, stripe, gradient")
     ap.add_argument("--timeout", type=float, default=1800)
     ap.add_argument("--out", default="out/large_clouds.md")
     a = ap.parse_args(argv)
@@ -50,7 +54,7 @@ def main(argv=None) -> int:
     rows = []
     for n, method in runs:
         print(f"{method} at {n} points ...", flush=True)
-        r = subprocess.run([sys.executable, "-c", CHILD, str(n), method, a.tile], capture_output=True, text=True,
+        r = subprocess.run([sys.executable, "-c", CHILD, str(n), method, a.tile, a.shape, a.variant], capture_output=True, text=True,
                            timeout=a.timeout)
         if r.returncode != 0:
             print(r.stderr[-2000:], file=sys.stderr)
@@ -59,7 +63,7 @@ def main(argv=None) -> int:
         rows.append(json.loads(r.stdout.strip().splitlines()[-1]))
         print(rows[-1], flush=True)
     ref = {r["n"]: r["seconds"] for r in rows if r["method"] == "o3d-k30" and "seconds" in r}
-    lines = ["Analytic torus, low noise; one fresh process per row (2 cores). Peak RSS includes generating the "
+    lines = [f"Analytic shape {a.shape}, variant {a.variant}; one fresh process per row (2 cores). Peak RSS includes generating the "
              "cloud. Oriented RMSE on 20,000 random points against the exact normals.", "",
              "| method | points | tile | seconds | x Open3D k=30 (same size) | s / 100K | peak RSS (GB) | "
              "oriented RMSE | flipped % |", "|---|---|---|---|---|---|---|---|---|"]
