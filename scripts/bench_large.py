@@ -54,8 +54,8 @@ def main(argv=None) -> int:
     rows = []
     for n, method in runs:
         print(f"{method} at {n} points ...", flush=True)
-        r = subprocess.run([sys.executable, "-c", CHILD, str(n), method, a.tile, a.shape, a.variant], capture_output=True, text=True,
-                           timeout=a.timeout)
+        r = subprocess.run([sys.executable, "-c", CHILD, str(n), method, a.tile, a.shape, a.variant],
+                           capture_output=True, text=True, timeout=a.timeout)
         if r.returncode != 0:
             print(r.stderr[-2000:], file=sys.stderr)
             rows.append({"n": n, "method": method, "tile": a.tile, "error": f"exit {r.returncode}"})
@@ -63,8 +63,9 @@ def main(argv=None) -> int:
         rows.append(json.loads(r.stdout.strip().splitlines()[-1]))
         print(rows[-1], flush=True)
     ref = {r["n"]: r["seconds"] for r in rows if r["method"] == "o3d-k30" and "seconds" in r}
-    lines = [f"Analytic shape {a.shape}, variant {a.variant}; one fresh process per row (2 cores). Peak RSS includes generating the "
-             "cloud. Oriented RMSE on 20,000 random points against the exact normals.", "",
+    lines = [f"Analytic shape {a.shape}, variant {a.variant}; one fresh process per row (2 cores). "
+             "Peak RSS includes generating the cloud. Oriented RMSE on 20,000 random points against the exact "
+             "normals.", "",
              "| method | points | tile | seconds | x Open3D k=30 (same size) | s / 100K | peak RSS (GB) | "
              "oriented RMSE | flipped % |", "|---|---|---|---|---|---|---|---|---|"]
     for r in rows:
