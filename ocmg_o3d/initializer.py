@@ -114,6 +114,9 @@ _LAYER_DEPTH = 0.05
 #: components whose extent is below this fraction of the cloud's diagonal get their PCA in their own frame
 #: (where Open3D's one-pass covariance starts to lose digits; no cloud of the benchmark has one)
 _OWN_FRAME_EXTENT = 1e-4
+#: a tiled cloud's closed surfaces are found on a random sample of at most this many of its points
+#: (:func:`closed_points`): its initialiser fits in the memory of one tile
+_HINT_POINTS = 200_000
 
 
 @dataclass(frozen=True)
@@ -583,7 +586,9 @@ class _Oriented:
     when no point was. ``guess``: points whose global sign is a guess (open surfaces, no sensor).
     ``across``: the signs (+1 / -1) the passes across thin walls (:mod:`ocmg_o3d.walls`) gave each point,
     ``None`` when none ran: ``normals * across`` has the sides of each wall agreeing again, as the MST left
-    them (the network was trained on such signs; the refiner gives them back after).
+    them (the network was trained on such signs; the refiner gives them back after). ``closed``: points on
+    components taken to enclose a volume (outward is their sign; isolated points are not); ``None`` where a
+    sensor decided every sign.
     """
 
     normals: np.ndarray
@@ -591,17 +596,23 @@ class _Oriented:
     rays: np.ndarray | None
     guess: np.ndarray
     across: np.ndarray | None = None
+    closed: np.ndarray | None = None
 
 
 def _initial_normals(pts: np.ndarray, *, k: int | None = None, k_mst: int | None = None,
                      k_orient: int | None = None, sign_repair: bool = True, seed: int = 0,
                      rays: np.ndarray | None = None, drop_isolated: bool = True,
-                     origin_rule: bool = True, poisson_signs: bool = False, wall_signs: bool = True) -> _Oriented:
+                     origin_rule: bool = True, poisson_signs: bool = False, wall_signs: bool = True,
+                     closed_hint: np.ndarray | None = None) -> _Oriented:
     """:func:`estimate_initial_normals` on validated input: points finite ``(N, 3) float64``, N >= 3,
     spanning a plane; ``rays`` ``None`` or unit ``(N, 3)`` directions toward each point's sensor.
 
     ``origin_rule=False``: never take the origin as the sensor (a tile of a larger cloud: whether the
     origin saw it is a question about the whole cloud).
+
+    ``closed_hint`` (N,) bool: points known to lie on a closed surface of a larger cloud (a tile of it,
+    :func:`closed_points`); a component most of whose points it names counts as closed even where the piece
+    of it in ``pts`` is open by itself (its sign outward, the walls' pass run on it).
 
     ``wall_signs=False``: no signs across thin walls (:func:`ocmg_o3d.walls.wall_signs`; the initialiser
     before 2026-12-21, kept for the ablation).
@@ -626,8 +637,13 @@ def _initial_normals(pts: np.ndarray, *, k: int | None = None, k_mst: int | None
         if iso.any():
             sub = _initial_normals(pts[~iso], k=k, k_mst=k_mst, k_orient=k_orient, sign_repair=sign_repair,
                                    seed=seed, rays=None if rays is None else rays[~iso], origin_rule=origin_rule,
-                                   poisson_signs=poisson_signs, wall_signs=wall_signs)
+                                   poisson_signs=poisson_signs, wall_signs=wall_signs,
+                                   closed_hint=None if closed_hint is None else closed_hint[~iso])
             normals, guess, across = fill_isolated(pts, ~iso, sub.normals, sub.guess, sub.across)
+            closed = None
+            if sub.closed is not None:
+                closed = np.zeros(len(pts), dtype=bool)
+                closed[~iso] = sub.closed
             out_rays = None
             if rays is not None:
                 out_rays = rays
@@ -636,7 +652,7 @@ def _initial_normals(pts: np.ndarray, *, k: int | None = None, k_mst: int | None
                 out_rays = np.zeros((len(pts), 3))
                 out_rays[~iso] = sub.rays
             return _Oriented(normals, replace(sub.info, n_isolated=sub.info.n_isolated + int(iso.sum())),
-                             out_rays, guess, across)
+                             out_rays, guess, across, closed)
     stat = float("nan")
     if k is None or ((sign_repair or poisson_signs) and rays is None):
         stat = noise_statistic(uq, seed=seed)
@@ -683,6 +699,11 @@ def _initial_normals(pts: np.ndarray, *, k: int | None = None, k_mst: int | None
     area = spacing * spacing
     flipped = 0
     closed = np.zeros(n_comp, dtype=bool)
+    whole = np.zeros(n_comp, dtype=bool)  # closed by themselves, not only by the hint
+    hint = None
+    if closed_hint is not None:
+        hint = np.zeros(n)
+        np.maximum.at(hint, inverse, np.asarray(closed_hint, dtype=np.float64))
     with ThreadPoolExecutor(1) as pool:
         fine = None
         if overlap:
@@ -692,7 +713,8 @@ def _initial_normals(pts: np.ndarray, *, k: int | None = None, k_mst: int | None
         for c, sel in enumerate(members):
             p, g = uq[sel], guide[sel]
             g = _orient_o3d(p, g, k_mst, seed + c) if len(sel) >= _MIN_O3D_COMPONENT else _orient_small(p, g)
-            closed[c] = _encloses(g, area[sel])
+            whole[c] = _encloses(g, area[sel])
+            closed[c] = whole[c] or (hint is not None and float(hint[sel].mean()) > 0.5)
             # outward: right for closed components, and the guess for open ones unless a sensor decides below
             if not _outward(p, g, area[sel]):
                 g = -g
@@ -733,7 +755,8 @@ def _initial_normals(pts: np.ndarray, *, k: int | None = None, k_mst: int | None
             across_walls()
         repaired = int(np.count_nonzero(np.einsum("ij,ij->i", normals, before) < 0))
     checked = 0
-    if poisson_signs and stat <= _POISSON_MAX_NOISE and closed.all() and n >= _POISSON_MIN_POINTS:
+    # (not on a piece a tile cut open: a Poisson surface would close it where the tile ends)
+    if poisson_signs and stat <= _POISSON_MAX_NOISE and whole.all() and n >= _POISSON_MIN_POINTS:
         from .poisson_check import poisson_signs as check_signs
 
         signs = check_signs(uq, normals, seed=seed, tree=tree)
@@ -792,7 +815,7 @@ def _initial_normals(pts: np.ndarray, *, k: int | None = None, k_mst: int | None
     info = InitInfo(k, k_mst, stat, n, int(n_comp), flipped, repaired, orientation=orientation,
                     open_points=int(open_pts[inverse].sum()), poisson_points=checked)
     return _Oriented(out, info, out_rays, guess[inverse], None if across is None or (across > 0).all() else
-                     across[inverse])
+                     across[inverse], closed[label][inverse])
 
 
 def _own_frame(points: np.ndarray) -> np.ndarray:
@@ -824,6 +847,53 @@ def _occluded_share(points: np.ndarray, origin: np.ndarray, nn: float) -> float:
     np.minimum.at(nearest, key.reshape(-1), r)
     depth = _LAYER_DEPTH * float(np.linalg.norm(np.ptp(points, axis=0)))
     return float((r > nearest[key.reshape(-1)] + depth).sum()) / len(points)
+
+
+def closed_points(pts: np.ndarray, *, seed: int = 0, origin_rule: bool = True,
+                  max_points: int = _HINT_POINTS) -> np.ndarray:
+    """Which points of a whole cloud lie on components that enclose a volume, for its tiles.
+
+    A tile cuts a closed surface open, and the piece, judged by itself, may
+    look open: it then keeps the MST's signs as a guess, without the signs
+    across thin walls, and the tiles' stitching carries that guess's errors
+    across its border (the narrow gap of BENCHMARKS.md section 6, 100K points
+    in tiles of 20K: 37.6 % of the normals reversed). The initialiser runs
+    without its sign passes on a random sample of ``max_points`` points (all
+    of a smaller cloud); each point takes the verdict of its nearest sampled
+    point.
+
+    Parameters
+    ----------
+    pts : ndarray, shape (N, 3), float64
+        Validated points (finite, spanning a plane).
+    seed : int, default 0
+        The sample's and the initialiser's seed.
+    origin_rule : bool, default True
+        As for the tiles (a component one view from the origin saw is open).
+    max_points : int, default 200_000
+        Sample size.
+
+    Returns
+    -------
+    ndarray, shape (N,), bool
+    """
+    n = len(pts)
+    sub = np.arange(n)
+    if n > max_points:
+        sub = np.sort(np.random.default_rng([seed, 3]).choice(n, size=max_points, replace=False))
+    with warnings.catch_warnings():  # the tiles warn about their own open surfaces
+        warnings.simplefilter("ignore", OrientationWarning)
+        res = _initial_normals(pts[sub], seed=seed, sign_repair=False, poisson_signs=False, wall_signs=False,
+                               origin_rule=origin_rule)
+    if res.closed is None or not res.closed.any():
+        return np.zeros(n, dtype=bool)
+    if len(sub) == n:
+        return res.closed
+    out = np.empty(n, dtype=bool)
+    tree = cKDTree(pts[sub])
+    for lo in range(0, n, _REPAIR_CHUNK):
+        out[lo:lo + _REPAIR_CHUNK] = res.closed[tree.query(pts[lo:lo + _REPAIR_CHUNK], workers=-1)[1]]
+    return out
 
 
 def _encloses(normals: np.ndarray, area: np.ndarray) -> bool:

@@ -221,8 +221,13 @@ def refine_normals_array(points, *, viewpoint=None, init=None, model=None, mode:
         points (plus a margin of two patch radii), initialised and refined
         tile by tile, with signs made consistent across tile borders (see
         :mod:`ocmg_o3d.tiling`); this bounds memory. ``None``: never tile.
-        Tiling changes the result only near borders and through the global
-        subsample ``D``, which is then drawn from the tile.
+        Which points lie on closed surfaces is decided on the whole cloud
+        first (a sample of up to 200,000 points,
+        :func:`ocmg_o3d.initializer.closed_points`), so a tile cut from a
+        closed surface is turned outward and gets the signs across thin
+        walls as the whole cloud would. Tiling changes the result only near
+        borders and through the global subsample ``D``, which is then drawn
+        from the tile.
     precision : {"float32", "bfloat16"}, default "float32"
         Arithmetic of the network; ``bfloat16`` uses torch's autocast
         (see :data:`PRECISIONS`).
@@ -342,11 +347,17 @@ def _refine_array(pts: np.ndarray, init: np.ndarray | None, rays: np.ndarray | N
     from .tiling import patch_margin, process_in_tiles
 
     margin = patch_margin(pts, net.config.n_patch, seed=seed)
+    closed = None
+    if init is None and rays is None:  # which tiles are pieces of a closed surface: the whole cloud tells
+        from .initializer import closed_points
+
+        closed = closed_points(pts, seed=seed)
 
     def one_tile(p, idx):
         nt, ct = _refine_cloud(p, None if init is None else init[idx], net, mode, batch_size, seed, flip_margin,
                                False, precision=precision, rays=None if rays is None else rays[idx],
-                               confidence=confidence, poisson_signs=poisson_signs)
+                               confidence=confidence, poisson_signs=poisson_signs,
+                               closed_hint=None if closed is None else closed[idx])
         return nt, np.zeros(len(p)) if ct is None else ct
 
     normals, conf, _ = process_in_tiles(pts, one_tile, max_points=int(max_tile_points), margin=margin,
@@ -360,8 +371,9 @@ def _refine_array(pts: np.ndarray, init: np.ndarray | None, rays: np.ndarray | N
 
 def _refine_cloud(pts, init, net, mode, batch_size, seed, flip_margin, progress, *, parts: bool = False,
                   precision: str = "float32", rays: np.ndarray | None = None, origin_rule: bool = True,
-                  confidence: bool = True, poisson_signs: bool = False):
-    """:func:`refine_normals_array` on one validated cloud (or tile); ``init`` None or unit normals.
+                  confidence: bool = True, poisson_signs: bool = False, closed_hint: np.ndarray | None = None):
+    """:func:`refine_normals_array` on one validated cloud (or tile); ``init`` None or unit normals;
+    ``closed_hint``: see :func:`ocmg_o3d.initializer._initial_normals`.
 
     Isolated points (:func:`ocmg_o3d.initializer.isolated_points`) are left
     out: the others get the normals they would get without them; each
@@ -386,7 +398,8 @@ def _refine_cloud(pts, init, net, mode, batch_size, seed, flip_margin, progress,
         res = _refine_cloud(pts[keep], None if init is None else init[keep], net, mode, batch_size, seed,
                             flip_margin, progress, parts=parts, precision=precision,
                             rays=None if rays is None else rays[keep], origin_rule=origin_rule,
-                            confidence=confidence, poisson_signs=poisson_signs)
+                            confidence=confidence, poisson_signs=poisson_signs,
+                            closed_hint=None if closed_hint is None else closed_hint[keep])
         res = fill_isolated(pts, keep, *res)
         if rays is not None and not parts:
             res[0][iso] = face(res[0][iso], rays[iso])
@@ -399,7 +412,7 @@ def _refine_cloud(pts, init, net, mode, batch_size, seed, flip_margin, progress,
         from .initializer import refined_check_due
 
         oriented = _initial_normals(pts, seed=seed, rays=rays, drop_isolated=False, origin_rule=origin_rule,
-                                    poisson_signs=poisson_signs)
+                                    poisson_signs=poisson_signs, closed_hint=closed_hint)
         init, rays, guess, across = oriented.normals, oriented.rays, oriented.guess, oriented.across
         if across is not None:
             # the selector and the network see the sides of thin walls agreeing, as the MST left them and as in

@@ -180,8 +180,6 @@ def wall_signs(points: np.ndarray, normals: np.ndarray, walls: np.ndarray, *, ne
     dot, most, _, jump = sheet_jumps(points, normals, rows, cols, scale)
     along = (most < _REPAIR_MAX_ACROSS) & ~jump
     joined = along & (dot > _REPAIR_MIN_DOT)
-    _, region = connected_components(
-        coo_matrix((np.ones(int(joined.sum())), (rows[joined], cols[joined])), shape=(n, n)), directed=False)
     length = np.empty(len(rows))
     for lo in range(0, len(rows), _REPAIR_CHUNK):
         part = slice(lo, lo + _REPAIR_CHUNK)
@@ -190,11 +188,18 @@ def wall_signs(points: np.ndarray, normals: np.ndarray, walls: np.ndarray, *, ne
     del length
     cell = np.floor((points - points.min(axis=0)) / max(_WALL_CELL * reach, np.finfo(float).tiny)).astype(np.int64)
     dims = cell.max(axis=0) + 1
-    key = (region.astype(np.int64) * dims[0] + cell[:, 0]) * dims[1] + cell[:, 1]
-    if float(int(region.max()) + 1) * float(dims.prod()) < 2.0 ** 62:  # one integer key (else rows: slower)
-        _, patch = np.unique(key * dims[2] + cell[:, 2], return_inverse=True)
+    if float(dims.prod()) < 2.0 ** 62:  # one integer key per cell (else numbered rows: slower)
+        key = (cell[:, 0] * dims[1] + cell[:, 1]) * dims[2] + cell[:, 2]
     else:
-        _, patch = np.unique(np.column_stack([region, cell]), axis=0, return_inverse=True)
+        key = np.unique(cell, axis=0, return_inverse=True)[1].reshape(-1)
+    del cell
+    # patches: the regions grown within each cell. A region grown over the whole surface and then cut by the
+    # cells kept both sheets in one patch wherever a cell straddles the wall and the region had leaked around
+    # it (along the sides of a slit): the votes inside a patch are lost (a piece of the narrow gap cut 0.15
+    # below the gap: 4,327 votes, 29 of their weight kept, the lower sheet left reversed)
+    joined &= key[rows] == key[cols]
+    _, patch = connected_components(
+        coo_matrix((np.ones(int(joined.sum())), (rows[joined], cols[joined])), shape=(n, n)), directed=False)
     patch = patch.reshape(-1)
     n_p = int(patch.max()) + 1
     # along the surface: repair_signs' weights; across a wall: opposite signs

@@ -8,6 +8,7 @@ from scipy.spatial import cKDTree
 from ocmg_o3d import initializer
 from ocmg_o3d.eval.shapes import _gap, _shell
 from ocmg_o3d.initializer import estimate_initial_normals
+from ocmg_o3d.viewpoint import OrientationWarning
 from ocmg_o3d.walls import _synchronise, wall_signs
 
 
@@ -101,3 +102,66 @@ def test_refined_normals_keep_the_walls_signs_on_a_thin_hollow_sphere():
     err = np.degrees(np.arccos(np.clip(np.abs(np.einsum("ij,ij->i", out, truth)), 0.0, 1.0)))
     rmse = float(np.sqrt(np.mean(err ** 2)))
     assert rmse <= 2.5, f"unoriented RMSE {rmse:.2f} deg > 2.5 (measured 1.79; the initialiser 1.60)"
+
+
+def _gap_piece(z_cut):
+    # a piece of two boxes across a narrow gap, as a tile cuts them: a quarter of the upper box and the strip
+    # of the lower box within z_cut of the gap (its face across the gap and the tops of its sides); open by itself
+    p, truth = _gap("gap", 0.05, [1.6, 1.6, 0.36], 0.06).sample(20_000, np.random.default_rng(1))
+    piece = (p[:, 0] > 0) & (p[:, 1] > 0) & (p[:, 2] > z_cut)
+    return p[piece], truth[piece]
+
+
+@pytest.mark.parametrize("z_cut", [-0.2, -0.15])
+def test_a_piece_of_a_closed_surface_gets_the_walls_signs_with_the_hint(z_cut):
+    # two cuts: the cells of the walls' patches fall differently on the gap (with -0.15 a region grown over the
+    # whole piece and cut by the cells after kept both sheets in one patch: 0.29 of the points stayed reversed)
+    p, truth = _gap_piece(z_cut)
+    lower = p[:, 2] < 0
+    with pytest.warns(OrientationWarning, match="global sign is a guess"):
+        alone = initializer._initial_normals(p, seed=0)
+    wrong = np.einsum("ij,ij->i", alone.normals, truth) < 0
+    assert wrong[lower].mean() > 0.9, f"the case no longer needs the hint ({wrong[lower].mean():.3f} reversed below)"
+    assert alone.info.orientation == "guess" and not alone.closed.any(), alone.info
+    hinted = initializer._initial_normals(p, seed=0, closed_hint=np.ones(len(p), dtype=bool))
+    assert hinted.closed.all() and hinted.info.orientation == "outward", hinted.info
+    share = _wrong(hinted.normals, truth)
+    assert share <= 0.01, f"{share:.4f} of the points reversed with the hint (bound 0.01; measured 0.005 / 0.007)"
+
+
+def test_closed_points_marks_the_closed_components_of_the_whole_cloud():
+    rng = np.random.default_rng(3)
+    v = rng.normal(size=(6000, 3))
+    sphere = v / np.linalg.norm(v, axis=1, keepdims=True)
+    plane = np.column_stack([rng.uniform(3, 6, (6000, 2)), np.zeros(6000)])  # open, far from the sphere
+    pts = np.concatenate([sphere, plane])
+    for max_points in (20_000, 3000):  # the whole cloud, and a sample of a quarter of it
+        closed = initializer.closed_points(pts, seed=0, max_points=max_points)
+        assert closed.shape == (len(pts),) and closed.dtype == bool
+        assert closed[:6000].all() and not closed[6000:].any(), (
+            f"max_points={max_points}: {closed[:6000].mean():.3f} of the sphere and {closed[6000:].mean():.3f} of "
+            "the plane marked closed (expected 1 and 0)")
+    np.testing.assert_array_equal(initializer.closed_points(pts, seed=1, max_points=3000),
+                                  initializer.closed_points(pts, seed=1, max_points=3000))
+
+
+def test_tiles_of_a_closed_cloud_are_given_the_whole_clouds_closed_surfaces(monkeypatch):
+    # refine_normals_array's tiles each hear which of their points lie on a closed surface of the whole cloud
+    from ocmg_o3d import refine
+
+    seen = []
+    real = initializer._initial_normals
+
+    def spy(pts, **kw):
+        seen.append((len(pts), kw.get("closed_hint")))
+        return real(pts, **kw)
+
+    monkeypatch.setattr(initializer, "_initial_normals", spy)
+    rng = np.random.default_rng(4)
+    v = rng.normal(size=(4000, 3))
+    pts = v / np.linalg.norm(v, axis=1, keepdims=True)
+    out = refine.refine_normals_array(pts, max_tile_points=1500, return_confidence=False)
+    tiles = [h for _, h in seen if h is not None]
+    assert len(tiles) >= 3, f"{len(tiles)} tiles were given a hint; expected one per tile (at least 3)"
+    assert all(h.all() for h in tiles), [float(h.mean()) for h in tiles]
+    assert _wrong(out, pts) == 0.0, f"{_wrong(out, pts):.4f} of the tiled sphere's normals point inward"
