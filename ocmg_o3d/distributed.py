@@ -54,7 +54,7 @@ METHODS = ("refine", "init")
 _WORK = ".ocmg_work"
 _SIDECAR = ".ocmg.json"
 _MIN_POINTS = 4
-_VERSION = 2  # of the work and sidecar files; part of every key
+_VERSION = 3  # of the work and sidecar files; part of every key (3: the closed-surface hint)
 #: a stitched group of tiles encloses a volume when its vector area is at most this share of its area
 _CLOSED_MAX = 0.25
 
@@ -166,7 +166,7 @@ def _read_positions(path: Path, invalid: str):
     return pcd, pcd.point.positions.numpy().astype(np.float64), bad
 
 
-def _scan_task(path: str, invalid: str, k: int, seed: int) -> dict:
+def _scan_task(path: str, invalid: str, k: int, seed: int, sample: int = 0) -> dict:
     from ._validation import as_points, check_spans_plane
     from .tiling import patch_margin
 
@@ -176,9 +176,12 @@ def _scan_task(path: str, invalid: str, k: int, seed: int) -> dict:
         good = pts[~bad]
         as_points(good, name=f"tile {src.name}", min_points=_MIN_POINTS)
         check_spans_plane(good, name=f"tile {src.name}")
+        take = np.sort(np.random.default_rng([seed, 4]).choice(len(good), size=min(sample, len(good)),
+                                                                 replace=False))
         return {"name": src.name, "ok": True, "n": len(pts), "n_valid": len(good), "sha256": _sha256(src),
                 "lo": good.min(axis=0).tolist(), "hi": good.max(axis=0).tolist(),
-                "margin": patch_margin(good, k, seed=seed), "peak_rss_gb": _peak_rss_gb()}
+                "margin": patch_margin(good, k, seed=seed), "peak_rss_gb": _peak_rss_gb(),
+                "sample": good[take]}
     except Exception as exc:  # reported per tile; the other tiles go on
         return {"name": src.name, "ok": False, "error": f"{type(exc).__name__}: {exc}"}
 
@@ -292,9 +295,16 @@ def _normals(i: int, tiles: list[dict], nbrs: list[int], opts: dict) -> dict:
         del opcd, opts_pts, obad
     ext = np.concatenate(parts)
     ext_rays = None if rays_core is None else np.concatenate(rays)
+    hint = None
+    if ext_rays is None and opts.get("hint") is not None:  # which points lie on closed surfaces of the whole cloud
+        from scipy.spatial import cKDTree
+
+        h_pts, h_closed = opts["hint"]
+        if len(h_pts):
+            hint = h_closed[cKDTree(h_pts).query(ext, workers=-1)[1]]
     with warnings.catch_warnings():  # a tile's global sign is the client's to decide (stitching)
         warnings.simplefilter("ignore", OrientationWarning)
-        normals, conf = _tile_normals(ext, ext_rays, opts)
+        normals, conf = _tile_normals(ext, ext_rays, opts, hint)
     n_core = len(core)
     label, stats = _components(ext, normals, n_core, np.asarray(opts["center"]))
     if conf is None:
@@ -313,8 +323,9 @@ def _normals(i: int, tiles: list[dict], nbrs: list[int], opts: dict) -> dict:
             "halo_points": len(ext) - n_core, "components": int(len(stats["size"]))}
 
 
-def _tile_normals(ext: np.ndarray, rays: np.ndarray | None, opts: dict) -> tuple:
-    """``(normals (M,3), confidence (M,) or None)`` of a tile plus halo, by ``opts["method"]`` (the refiner's
+def _tile_normals(ext: np.ndarray, rays: np.ndarray | None, opts: dict, hint: np.ndarray | None = None) -> tuple:
+    """``(normals (M,3), confidence (M,) or None)`` of a tile plus halo, by ``opts["method"]``; ``hint``: its
+    points on closed surfaces of the whole cloud (:func:`ocmg_o3d.initializer.closed_points`) (the refiner's
     confidence only with ``save_confidence``: the sign heads run for nothing else). The origin is never
     taken as a tile's sensor (a tile's file frame says nothing about where its sensor was; measured: torus
     tiles around the origin passed the check and 12 % of their points turned inward)."""
@@ -324,10 +335,10 @@ def _tile_normals(ext: np.ndarray, rays: np.ndarray | None, opts: dict) -> tuple
         return _refine_array(ext, None, rays, model=opts["model"], mode=opts["mode"], batch_size=opts["batch_size"],
                              seed=opts["seed"], flip_margin=FLIP_MARGIN, max_tile_points=None,
                              precision="float32", progress=False, device=resolve_device(opts["device"]),
-                             origin_rule=False, confidence=opts["save_confidence"])
+                             origin_rule=False, confidence=opts["save_confidence"], closed_hint=hint)
     from .initializer import _initial_normals
 
-    res = _initial_normals(ext, seed=opts["seed"], rays=rays, origin_rule=False)
+    res = _initial_normals(ext, seed=opts["seed"], rays=rays, origin_rule=False, closed_hint=hint)
     return res.normals, np.where(res.guess, 0.5, 1.0)
 
 
@@ -711,11 +722,16 @@ def _gather(client, futures: dict, desc: str, progress: bool) -> dict:
 
 
 def _run(client, files: list[Path], opts: dict, settings: str, k: int, progress: bool) -> TilesReport:
-    scans = _gather(client, {client.submit(_scan_task, str(f), opts["invalid"], k, opts["seed"], pure=False): f.name
-                             for f in files}, "scan tiles", progress)
+    from .initializer import _HINT_POINTS
+
+    share = -(-_HINT_POINTS // max(len(files), 1))  # each tile's share of the closed-surface sample
+    scans = _gather(client, {client.submit(_scan_task, str(f), opts["invalid"], k, opts["seed"], share,
+                                           pure=False): f.name for f in files}, "scan tiles", progress)
     failed = {name: s.get("error", "") for name, s in scans.items() if not s.get("ok")}
     tiles = [dict(scans[f.name], path=str(f)) for f in files if f.name not in failed]
+    samples = [t.pop("sample") for t in tiles]
     if tiles:
+        opts = {**opts, "hint": _closed_hint(client, samples, opts)}
         results, edges, signs = _orient(client, tiles, opts, settings, progress)
     else:
         results, edges, signs = {}, 0, np.ones(0, int)
@@ -725,11 +741,48 @@ def _run(client, files: list[Path], opts: dict, settings: str, k: int, progress:
                        worker_peak_rss_gb=client.run(_peak_rss_gb))
 
 
+def _closed_hint(client, samples: list[np.ndarray], opts: dict):
+    """``(points (S,3), closed (S,) bool)``: a sample of the whole cloud (each tile's share, drawn in its scan
+    task) and which of its points lie on closed surfaces (:func:`ocmg_o3d.initializer.closed_points`, run in a
+    worker); ``None`` where a sensor decides every sign (a viewpoint, airborne) or the method orients nothing."""
+    if opts["viewpoint"] is not None or opts["airborne"] is True:
+        return None
+    pts = np.concatenate(samples) if samples else np.zeros((0, 3))
+    if len(pts) < _MIN_POINTS:
+        return None
+    try:
+        closed = client.submit(_closed_task, pts, opts["seed"], pure=False).result()
+    except Exception as exc:  # noqa: BLE001 - the tiles then judge their own surfaces, as before the hint
+        import warnings
+
+        warnings.warn(f"the closed-surface sample failed ({type(exc).__name__}: {exc}); each tile judges its own "
+                      "surfaces", RuntimeWarning, stacklevel=2)
+        return None
+    return pts, closed
+
+
+def _closed_task(pts: np.ndarray, seed: int) -> np.ndarray:
+    from .initializer import closed_points
+
+    return closed_points(pts, seed=seed, origin_rule=False, max_points=len(pts))
+
+
+def _hint_digest(hint, lo: np.ndarray, hi: np.ndarray) -> str:
+    """A digest of the hint's points in the box ``[lo, hi]`` (part of a tile's key: a tile is redone when what
+    the whole cloud says about its surfaces changed)."""
+    if hint is None:
+        return ""
+    pts, closed = hint
+    inside = np.all((pts >= lo) & (pts <= hi), axis=1)
+    return hashlib.sha256(pts[inside].tobytes() + closed[inside].tobytes()).hexdigest()
+
+
 def _orient(client, tiles: list[dict], opts: dict, settings: str, progress: bool) -> tuple:
     """Rounds 2-4 on the tiles that passed the scan: ``({name: TileResult}, stitched pairs, signs)``."""
     nbrs = _neighbours(tiles)
     for i, t in enumerate(tiles):
-        h = hashlib.sha256((settings + t["sha256"] + "".join(tiles[j]["sha256"] for j in nbrs[i])).encode())
+        box = _hint_digest(opts.get("hint"), np.asarray(t["lo"]) - t["margin"], np.asarray(t["hi"]) + t["margin"])
+        h = hashlib.sha256((settings + t["sha256"] + "".join(tiles[j]["sha256"] for j in nbrs[i]) + box).encode())
         t["key"] = h.hexdigest()[:32]
     lo = np.min([t["lo"] for t in tiles], axis=0)
     hi = np.max([t["hi"] for t in tiles], axis=0)

@@ -335,15 +335,17 @@ def _check_options(*, mode, batch_size, flip_margin, max_tile_points, precision,
 def _refine_array(pts: np.ndarray, init: np.ndarray | None, rays: np.ndarray | None, *, model, mode: str,
                   batch_size: int, seed: int, flip_margin: float, max_tile_points: int | None, precision: str,
                   progress: bool, device: str = "cpu", origin_rule: bool = True, confidence: bool = True,
-                  poisson_signs: bool = False):
+                  poisson_signs: bool = False, closed_hint: np.ndarray | None = None):
     """:func:`refine_normals_array` on validated input: ``pts`` finite ``(N, 3) float64`` spanning a plane,
     ``init`` None or unit ``(N, 3) float64``, ``rays`` None or unit directions toward each point's sensor,
     options checked. Returns ``(normals, confidence)``; the confidence is ``None`` when not asked for (and
-    then, unless ``flip_margin < 1``, the sign heads, whose only other use is flipping, do not run)."""
+    then, unless ``flip_margin < 1``, the sign heads, whose only other use is flipping, do not run).
+    ``closed_hint``: see :func:`ocmg_o3d.initializer._initial_normals` (one piece only; tiles get their own)."""
     net = _inference_net(_resolve_model(model)).to(device)
     if max_tile_points is None or len(pts) <= max_tile_points:
         return _refine_cloud(pts, init, net, mode, batch_size, seed, flip_margin, progress, precision=precision,
-                             rays=rays, origin_rule=origin_rule, confidence=confidence, poisson_signs=poisson_signs)
+                             rays=rays, origin_rule=origin_rule, confidence=confidence, poisson_signs=poisson_signs,
+                             closed_hint=closed_hint)
     from .tiling import patch_margin, process_in_tiles
 
     margin = patch_margin(pts, net.config.n_patch, seed=seed)

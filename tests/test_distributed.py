@@ -392,3 +392,25 @@ def test_tiles_around_the_origin_are_not_taken_as_seen_from_it(tmp_path, schedul
         normals[c.point["source_index"].numpy().reshape(-1).astype(np.int64)] = c.point.normals.numpy()
     outward = 100 * (np.einsum("ij,ij->i", normals, truth) > 0).mean()
     assert outward >= 99.9, f"only {outward:.3f} % of the torus outward"
+
+
+def test_tiles_cut_through_a_narrow_gap_keep_both_boxes_outward(tmp_path, scheduler):
+    """The clean narrow gap (two boxes 0.03 apart, about 2.4 point spacings at 100K points) cut in 8 tile
+    files, through the gap and across: each tile holds a quarter of one box and, in its halo, the other's
+    face across the gap; the piece looks open by itself and its MST reverses that face. The whole cloud's
+    closed surfaces (a sample drawn in the scan round) make the tiles closed, so the walls' pass runs."""
+    pts, truth = shapes.analytic_shape("gap_analytic").sample(100_000, np.random.default_rng(0))
+    folder = tmp_path / "in"
+    folder.mkdir()
+    cell = (pts[:, 0] >= 0) * 4 + (pts[:, 1] >= 0) * 2 + (pts[:, 2] >= 0)
+    tiles = []
+    for c in range(8):
+        rows = np.flatnonzero(cell == c)
+        f = folder / f"t{c}.ply"
+        oc.write_cloud(f, _cloud(pts[rows]))
+        tiles.append((f, rows))
+    rep = oc.refine_tiles(folder, tmp_path / "out", scheduler=scheduler, method="init", progress=False)
+    assert not rep.failed, rep.failed
+    normals = _gather(tmp_path / "out", tiles, len(pts))
+    wrong = 100 * (np.einsum("ij,ij->i", normals, truth) < 0).mean()
+    assert wrong <= 0.5, f"{wrong:.2f} % of the points reversed (bound 0.5 %)"
