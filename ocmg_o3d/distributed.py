@@ -744,7 +744,7 @@ def _run(client, files: list[Path], opts: dict, settings: str, k: int, progress:
 def _closed_hint(client, samples: list[np.ndarray], opts: dict):
     """``(points (S,3), closed (S,) bool)``: a sample of the whole cloud (each tile's share, drawn in its scan
     task) and which of its points lie on closed surfaces (:func:`ocmg_o3d.initializer.closed_points`, run in a
-    worker); ``None`` where a sensor decides every sign (a viewpoint, airborne) or the method orients nothing."""
+    worker); ``None`` where a sensor decides every sign (a viewpoint, airborne) or the sample failed (warned)."""
     if opts["viewpoint"] is not None or opts["airborne"] is True:
         return None
     pts = np.concatenate(samples) if samples else np.zeros((0, 3))

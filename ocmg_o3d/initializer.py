@@ -863,8 +863,8 @@ def closed_points(pts: np.ndarray, *, seed: int = 0, origin_rule: bool = True,
     A tile cuts a closed surface open, and the piece, judged by itself, may
     look open: it then keeps the MST's signs as a guess, without the signs
     across thin walls, and the tiles' stitching carries that guess's errors
-    across its border (the narrow gap of BENCHMARKS.md section 6, 100K points
-    in tiles of 20K: 37.6 % of the normals reversed). The initialiser runs
+    across its border (the narrow gap of BENCHMARKS.md section 4t, 100K points
+    in tiles of 20K: 37.8 % of the normals reversed). The initialiser runs
     without its sign passes on a random sample of ``max_points`` points (all
     of a smaller cloud); each point takes the verdict of its nearest sampled
     point.
