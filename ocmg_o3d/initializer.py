@@ -732,6 +732,7 @@ def _initial_normals(pts: np.ndarray, *, k: int | None = None, k_mst: int | None
             _REPAIR_MAX_NOISE:
         walls = None
     wall_nbrs = across = None
+    seen = normals  # what the origin's checks see (below)
     if walls is not None:
         from .walls import wall_signs as signs_across
 
@@ -754,6 +755,7 @@ def _initial_normals(pts: np.ndarray, *, k: int | None = None, k_mst: int | None
             normals *= repair_signs(uq, normals, neighbors=nbrs)[:, None]
             flipped += _turn_outward(uq, normals, area, members)  # a repaired component may have turned inward
         if walls is not None:
+            seen = normals.copy()
             across_walls()
         repaired = int(np.count_nonzero(np.einsum("ij,ij->i", normals, before) < 0))
     checked = 0
@@ -788,7 +790,11 @@ def _initial_normals(pts: np.ndarray, *, k: int | None = None, k_mst: int | None
     # and such a surface has a vector area of at least cos(field of view) of its area, so it is open), and
     # a closed object the check passed is seen from outside (the train split's bunny, stored above its own
     # origin, passed it and turned 74 % of its normals inward)
-    ok, stats = origin_is_sensor(uq, normals, area, label, origin=origin)
+    # the checks see the signs from before the walls' pass: it assumes closed components with two sheets, and the
+    # question here is whether they are one layer (five_people.pcd at 100K points: a 5 % region between the people
+    # "closed", the pass's flips there took the one-sided share from 0.759 to 0.743, below ONE_SIDED, and the
+    # whole scene's sign became a guess, 55 % facing the camera)
+    ok, stats = origin_is_sensor(uq, seen, area, label, origin=origin)
     if ok and origin_rule and not open_pts.all():
         # a "closed" component of one layer as seen from the origin is an open surface whose MST orientation
         # went ragged (small vector area): one view sees no surface behind another (five_people.pcd: a
