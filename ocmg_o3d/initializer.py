@@ -111,6 +111,9 @@ _CLOSED_MAX = 0.25
 #: their image cell (_occluded_share)
 _OCCLUDED_MAX = 0.1
 _LAYER_DEPTH = 0.05
+#: the origin's one-sided check takes neighbours as one sign-consistent region when their oriented normals are
+#: less than 120 deg apart (:func:`_sign_regions`)
+_SIDE_MIN_DOT = -0.5
 #: components whose extent is below this fraction of the cloud's diagonal get their PCA in their own frame
 #: (where Open3D's one-pass covariance starts to lose digits; no cloud of the benchmark has one)
 _OWN_FRAME_EXTENT = 1e-4
@@ -794,7 +797,10 @@ def _initial_normals(pts: np.ndarray, *, k: int | None = None, k_mst: int | None
     # question here is whether they are one layer (five_people.pcd at 100K points: a 5 % region between the people
     # "closed", the pass's flips there took the one-sided share from 0.759 to 0.743, below ONE_SIDED, and the
     # whole scene's sign became a guess, 55 % facing the camera)
-    ok, stats = origin_is_sensor(uq, seen, area, label, origin=origin)
+    # and they judge one side per sign-consistent region, not per component: a noisy frame's MST signs go ragged
+    # within a component (five_people.pcd at 100K / 200K points, two draws each: its largest component 31 % facing
+    # the camera; the share per component 0.759 / 0.838 / 0.780 / 0.747, per region 0.841 / 0.933 / 0.901 / 0.905)
+    ok, stats = origin_is_sensor(uq, seen, area, _sign_regions(uq, seen, label, nbrs), origin=origin)
     if ok and origin_rule and not open_pts.all():
         # a "closed" component of one layer as seen from the origin is an open surface whose MST orientation
         # went ragged (small vector area): one view sees no surface behind another (five_people.pcd: a
@@ -829,6 +835,39 @@ def _initial_normals(pts: np.ndarray, *, k: int | None = None, k_mst: int | None
                     open_points=int(open_pts[inverse].sum()), poisson_points=checked)
     return _Oriented(out, info, out_rays, guess[inverse], None if across is None or (across > 0).all() else
                      across[inverse], closed[label][inverse])
+
+
+def _sign_regions(points: np.ndarray, normals: np.ndarray, label: np.ndarray, nbrs: np.ndarray,
+                  k: int = _REPAIR_K) -> np.ndarray:
+    """Regions of one component whose oriented ``normals`` (N, 3) agree in sign.
+
+    The connected components of the neighbour pairs (``nbrs``, rows starting with the point itself) that lie
+    in one component (``label`` (N,) int) and along the surface (as in :func:`repair_signs`) and whose normals
+    are less than 120 deg apart (:data:`_SIDE_MIN_DOT`). A sign flip between neighbours, or a fold sharper than
+    120 deg, parts a region; consistent signs leave a component whole (a closed cube's PCA normals turn round
+    its edges within a few neighbours: one region, so a cube seen from outside stays two-sided for
+    :func:`ocmg_o3d.viewpoint.origin_is_sensor`).
+
+    Returns ``(N,) int64`` region labels.
+    """
+    n = len(normals)
+    k = int(min(k, nbrs.shape[1] - 1))
+    if k < 1:
+        return np.asarray(label, dtype=np.int64)
+    rows = np.repeat(np.arange(n, dtype=np.int64), k)
+    cols = np.asarray(nbrs)[:, 1:k + 1].astype(np.int64).ravel()
+    joined = np.empty(len(rows), dtype=bool)
+    for lo in range(0, len(rows), _REPAIR_CHUNK):
+        r, c = rows[lo:lo + _REPAIR_CHUNK], cols[lo:lo + _REPAIR_CHUNK]
+        nr, nc = normals[r], normals[c]
+        d = points[c] - points[r]
+        d /= np.maximum(np.linalg.norm(d, axis=1, keepdims=True), np.finfo(float).tiny)
+        across = np.maximum(np.abs(np.einsum("ij,ij->i", d, nr)), np.abs(np.einsum("ij,ij->i", d, nc)))
+        joined[lo:lo + len(r)] = ((np.einsum("ij,ij->i", nr, nc) > _SIDE_MIN_DOT) & (across < _REPAIR_MAX_ACROSS)
+                                  & (label[r] == label[c]))
+    _, region = connected_components(
+        coo_matrix((np.ones(int(joined.sum())), (rows[joined], cols[joined])), shape=(n, n)), directed=False)
+    return region.astype(np.int64)
 
 
 def _own_frame(points: np.ndarray) -> np.ndarray:

@@ -74,9 +74,10 @@ def origin_is_sensor(points: np.ndarray, normals: np.ndarray, area: np.ndarray, 
     A cloud stored in its sensor's frame (depth frames, scanner exports) is seen from the origin. That
     is taken as true only when four checks pass: (0) the origin sees the surfaces, not their edges: at
     least :data:`MIN_NOT_GRAZING` of the area more than :data:`MIN_INCIDENCE_DEG` from grazing;
-    (1) one-sided: within each connected component (``label``), the consistently oriented ``normals``
-    of those points mostly face the origin or mostly face away (a sensor sees a surface from one side),
-    at least :data:`ONE_SIDED` of the area; (2) a field of
+    (1) one-sided: within each connected component (``label``; the initialiser passes the regions of each
+    component whose signs agree, so that ragged MST signs do not count as two sides), the consistently oriented
+    ``normals`` of those points mostly face the origin or mostly face away (a sensor sees a surface from one
+    side), at least :data:`ONE_SIDED` of the area; (2) a field of
     view: the points lie in a cone of at most :data:`CAMERA_HALF_ANGLE` around their mean direction;
     (3) near: the origin is within :data:`MAX_DISTANCE` diagonals of the centroid. A closed object seen
     from outside mostly fails (1) (its far side faces away; the initialiser never applies the rule to a

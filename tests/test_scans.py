@@ -259,16 +259,70 @@ def test_real_frames_face_their_sensor(shared_data, name):
 
 
 @pytest.mark.shared
-def test_five_people_at_the_gallery_size_faces_the_origin_without_a_viewpoint(shared_data):
+@pytest.mark.parametrize("size,draw,bar", [(100_000, 0, 99.5), (200_000, 1, 99.0)])
+def test_five_people_at_the_gallery_size_faces_the_origin_without_a_viewpoint(shared_data, size, draw, bar):
     # at 100K points a 5 % region between the people came out "closed" (ragged MST signs, small vector area)
-    # and stayed outward, facing away from the camera: 94.95 % facing from 2026-12-18 to 2026-12-20
+    # and stayed outward, facing away from the camera: 94.95 % facing from 2026-12-18 to 2026-12-20. Then
+    # the walls' pass on that region (stop 42), and at 200K the MST's ragged signs alone, took the one-sided
+    # share per component below 0.75: the whole scene a guess, 55 % facing. At 200K one component of 3,105
+    # points (1.6 %) stays "closed" and outward, more than 10 % of it behind other points: 99.03 % facing,
+    # as on 2026-12-20 (commit 2ce8e38)
     from ocmg_o3d.cloud_io import read_cloud
 
     p = read_cloud(shared_data / "scans" / "five_people.pcd", invalid="drop").point.positions.numpy()
-    p = p[np.sort(np.random.default_rng(0).choice(len(p), 100_000, replace=False))].astype(np.float64)
+    p = p[np.sort(np.random.default_rng(draw).choice(len(p), size, replace=False))].astype(np.float64)
     n, info, warned = _init(p)
     got = scans.facing(n, p, np.zeros_like(p))
-    assert info.orientation == "origin" and got >= 99.5, (info, got)
+    assert info.orientation == "origin" and got >= bar, (info, got)
+
+
+def _sheet_seen_from_origin(n=6000, seed=0):
+    """A wavy open sheet 2 in front of the origin (z ~ 2), area weights, normals facing the origin."""
+    rng = np.random.default_rng(seed)
+    xy = rng.uniform(-0.8, 0.8, size=(n, 2))
+    z = 2.0 + 0.1 * np.sin(3 * xy[:, 0]) * np.cos(2 * xy[:, 1])
+    p = np.column_stack([xy, z])
+    dz = np.column_stack([0.3 * np.cos(3 * xy[:, 0]) * np.cos(2 * xy[:, 1]),
+                          -0.2 * np.sin(3 * xy[:, 0]) * np.sin(2 * xy[:, 1])])
+    nrm = np.column_stack([dz, -np.ones(n)])
+    nrm /= np.linalg.norm(nrm, axis=1, keepdims=True)
+    return p, nrm, np.ones(n)
+
+
+def test_ragged_signs_of_one_view_still_pass_the_one_sided_check():
+    # an MST that left a third of one sheet's signs reversed: per component the sheet looks seen from both
+    # sides (one-sided share ~0.6), per sign-consistent region it is one-sided (1.0)
+    from ocmg_o3d import initializer
+    from ocmg_o3d.viewpoint import ONE_SIDED, origin_is_sensor
+
+    p, nrm, area = _sheet_seen_from_origin()
+    nrm = nrm * np.where(p[:, 0] > 0.25, -1.0, 1.0)[:, None]
+    label = np.zeros(len(p), dtype=np.int64)
+    nbrs = cKDTree(p).query(p, k=11)[1]
+    regions = initializer._sign_regions(p, nrm, label, nbrs)
+    ok_comp, comp = origin_is_sensor(p, nrm, area, label)
+    ok_reg, reg = origin_is_sensor(p, nrm, area, regions)
+    assert not ok_comp and comp["one_sided"] < ONE_SIDED, comp
+    assert len(np.unique(regions)) == 2, f"{len(np.unique(regions))} regions; want the two sign-consistent halves"
+    assert ok_reg and reg["one_sided"] > 0.999, reg
+
+
+def test_a_consistent_closed_box_is_one_sign_region_and_two_sided():
+    # regions part only at sign flips: a box's faces, consistently oriented, stay one region, so a closed box
+    # seen from outside (its far faces face away) does not pass as seen from one side
+    from ocmg_o3d import initializer
+    from ocmg_o3d.viewpoint import ONE_SIDED, origin_is_sensor
+
+    from ocmg_o3d.eval import protocol
+
+    s = next(protocol.make_variants("cube_analytic_sharp", ["clean"], n_points=20_000))
+    p = s.points + np.array([0.0, 0.0, 3.0])
+    nrm = oc.estimate_initial_normals(p)
+    label = np.zeros(len(p), dtype=np.int64)
+    regions = initializer._sign_regions(p, nrm, label, cKDTree(p).query(p, k=11)[1])
+    assert len(np.unique(regions)) == 1, f"{len(np.unique(regions))} regions on a consistently oriented box"
+    ok, st = origin_is_sensor(p, nrm, np.ones(len(p)), regions)
+    assert not ok and st["one_sided"] < ONE_SIDED, st
 
 
 def test_a_single_layer_seen_from_the_origin_is_open_whatever_its_vector_area(views, monkeypatch):
