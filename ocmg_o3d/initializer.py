@@ -281,6 +281,25 @@ def _flip_regions(coupling, size: np.ndarray, *, max_iter: int = 10_000) -> np.n
     return s
 
 
+def _pair_terms(points: np.ndarray, normals: np.ndarray, neighbors: np.ndarray, k: int):
+    """The pairs ``(i, j)`` of each point with its ``k`` nearest (``neighbors`` rows start with the point itself),
+    as ``rows, cols`` (int64), with their normals' agreement ``n_i . n_j`` and how far the pair runs across the
+    surface, ``max(|d . n_i|, |d . n_j|)`` with ``d`` the unit direction from ``p_i`` to ``p_j`` (in chunks:
+    memory)."""
+    rows = np.repeat(np.arange(len(points), dtype=np.int64), k)
+    cols = np.asarray(neighbors)[:, 1:k + 1].astype(np.int64).ravel()
+    dot = np.empty(len(rows))
+    across = np.empty(len(rows))
+    for lo in range(0, len(rows), _REPAIR_CHUNK):
+        r, c = rows[lo:lo + _REPAIR_CHUNK], cols[lo:lo + _REPAIR_CHUNK]
+        nr, nc = normals[r], normals[c]
+        d = points[c] - points[r]
+        d /= np.maximum(np.linalg.norm(d, axis=1, keepdims=True), np.finfo(float).tiny)
+        dot[lo:lo + len(r)] = np.einsum("ij,ij->i", nr, nc)
+        across[lo:lo + len(r)] = np.maximum(np.abs(np.einsum("ij,ij->i", d, nr)), np.abs(np.einsum("ij,ij->i", d, nc)))
+    return rows, cols, dot, across
+
+
 def repair_signs(points: np.ndarray, normals: np.ndarray, *, k: int = _REPAIR_K,
                  neighbors: np.ndarray | None = None) -> np.ndarray:
     """Flip whole regions of oriented normals that disagree with their surroundings.
@@ -320,18 +339,7 @@ def repair_signs(points: np.ndarray, normals: np.ndarray, *, k: int = _REPAIR_K,
         return np.ones(n)
     if neighbors is None:
         neighbors = cKDTree(points).query(points, k=k + 1, workers=-1)[1]
-    rows = np.repeat(np.arange(n, dtype=np.int64), k)
-    cols = np.asarray(neighbors)[:, 1:k + 1].astype(np.int64).ravel()
-    # per pair: normal agreement and how far the pair runs across the surface, in chunks (memory)
-    dot = np.empty(len(rows))
-    across = np.empty(len(rows))
-    for lo in range(0, len(rows), _REPAIR_CHUNK):
-        r, c = rows[lo:lo + _REPAIR_CHUNK], cols[lo:lo + _REPAIR_CHUNK]
-        nr, nc = normals[r], normals[c]
-        d = points[c] - points[r]
-        d /= np.maximum(np.linalg.norm(d, axis=1, keepdims=True), np.finfo(float).tiny)
-        dot[lo:lo + len(r)] = np.einsum("ij,ij->i", nr, nc)
-        across[lo:lo + len(r)] = np.maximum(np.abs(np.einsum("ij,ij->i", d, nr)), np.abs(np.einsum("ij,ij->i", d, nc)))
+    rows, cols, dot, across = _pair_terms(points, normals, neighbors, k)
     joined = (dot > _REPAIR_MIN_DOT) & (across < _REPAIR_MAX_ACROSS)
     n_reg, region = connected_components(
         coo_matrix((np.ones(int(joined.sum())), (rows[joined], cols[joined])), shape=(n, n)), directed=False)
@@ -854,17 +862,8 @@ def _sign_regions(points: np.ndarray, normals: np.ndarray, label: np.ndarray, nb
     k = int(min(k, nbrs.shape[1] - 1))
     if k < 1:
         return np.asarray(label, dtype=np.int64)
-    rows = np.repeat(np.arange(n, dtype=np.int64), k)
-    cols = np.asarray(nbrs)[:, 1:k + 1].astype(np.int64).ravel()
-    joined = np.empty(len(rows), dtype=bool)
-    for lo in range(0, len(rows), _REPAIR_CHUNK):
-        r, c = rows[lo:lo + _REPAIR_CHUNK], cols[lo:lo + _REPAIR_CHUNK]
-        nr, nc = normals[r], normals[c]
-        d = points[c] - points[r]
-        d /= np.maximum(np.linalg.norm(d, axis=1, keepdims=True), np.finfo(float).tiny)
-        across = np.maximum(np.abs(np.einsum("ij,ij->i", d, nr)), np.abs(np.einsum("ij,ij->i", d, nc)))
-        joined[lo:lo + len(r)] = ((np.einsum("ij,ij->i", nr, nc) > _SIDE_MIN_DOT) & (across < _REPAIR_MAX_ACROSS)
-                                  & (label[r] == label[c]))
+    rows, cols, dot, across = _pair_terms(points, normals, nbrs, k)
+    joined = (dot > _SIDE_MIN_DOT) & (across < _REPAIR_MAX_ACROSS) & (label[rows] == label[cols])
     _, region = connected_components(
         coo_matrix((np.ones(int(joined.sum())), (rows[joined], cols[joined])), shape=(n, n)), directed=False)
     return region.astype(np.int64)
