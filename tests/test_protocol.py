@@ -1,3 +1,5 @@
+import pickle
+
 import numpy as np
 import pytest
 
@@ -223,3 +225,13 @@ def test_hard_shape_set_is_listed_apart_from_the_analytic_one():
     hard = [s.name for s in protocol.list_shapes("hard")]
     assert hard == list(shapes.HARD_SHAPES) and len(hard) == 4, hard
     assert not set(hard) & {s.name for s in protocol.list_shapes("analytic")}
+
+
+@pytest.mark.parametrize("name", shapes.ANALYTIC_SHAPES + shapes.HARD_SHAPES)
+def test_analytic_shapes_pickle_for_the_benchmarks_worker_processes(name):
+    # ``bench --jobs N`` sends each shape to a spawned process: a sampler that is a lambda fails there
+    shp = shapes.analytic_shape(name)
+    copy = pickle.loads(pickle.dumps(shp))
+    p, n = shp.sample(2000, np.random.default_rng(5))
+    q, m = copy.sample(2000, np.random.default_rng(5))
+    assert np.array_equal(p, q) and np.array_equal(n, m), f"{name}: the unpickled shape samples other points"

@@ -217,15 +217,33 @@ class AnalyticShape:
         return self.sampler(n, rng)
 
 
+# Module-level samplers bound with ``partial`` (not lambdas), so that shapes pickle into
+# ``bench --jobs N``'s worker processes.
+def _rounded_sampler(n, rng, *, r, lengths):
+    return sample_rounded_box(n, r, lengths, rng)
+
+
+def _torus_sampler(n, rng, *, R, r):
+    return sample_torus(n, R, r, rng)
+
+
+def _union_sampler(n, rng, *, parts):
+    return _sample_union(n, parts, rng)
+
+
+def _holed_sampler(n, rng, *, half, thickness, centres, radius):
+    return sample_holed_plate(n, half, thickness, centres, radius, rng)
+
+
 def _rounded(name: str, r: float, L) -> AnalyticShape:
     L = np.asarray(L, dtype=np.float64)
     ext = L / 2 + r
-    return AnalyticShape(name, lambda n, rng: sample_rounded_box(n, r, L, rng), (-ext, ext))
+    return AnalyticShape(name, partial(_rounded_sampler, r=r, lengths=L), (-ext, ext))
 
 
 def _torus(name: str, R: float, r: float) -> AnalyticShape:
     ext = np.array([R + r, R + r, r])
-    return AnalyticShape(name, lambda n, rng: sample_torus(n, R, r, rng), (-ext, ext))
+    return AnalyticShape(name, partial(_torus_sampler, R=R, r=r), (-ext, ext))
 
 
 def _build() -> dict:
@@ -244,7 +262,7 @@ def _shell(name: str, r_out: float, r_in: float) -> AnalyticShape:
     parts = [(4 * np.pi * r_out ** 2, partial(_sample_sphere, centre=(0, 0, 0), radius=r_out)),
              (4 * np.pi * r_in ** 2, partial(_sample_sphere, centre=(0, 0, 0), radius=r_in, sign=-1.0))]
     ext = np.full(3, r_out)
-    return AnalyticShape(name, lambda n, rng: _sample_union(n, parts, rng), (-ext, ext))
+    return AnalyticShape(name, partial(_union_sampler, parts=parts), (-ext, ext))
 
 
 def _gap(name: str, r: float, L, gap: float) -> AnalyticShape:
@@ -253,14 +271,14 @@ def _gap(name: str, r: float, L, gap: float) -> AnalyticShape:
     a = _rounded_box_area(r, L)
     parts = [(a, partial(_sample_shifted_box, r=r, lengths=L, shift=(0.0, 0.0, z))) for z in (dz, -dz)]
     ext = np.array([L[0] / 2 + r, L[1] / 2 + r, dz + L[2] / 2 + r])
-    return AnalyticShape(name, lambda n, rng: _sample_union(n, parts, rng), (-ext, ext))
+    return AnalyticShape(name, partial(_union_sampler, parts=parts), (-ext, ext))
 
 
 def _holed(name: str, half: float, thickness: float, grid, radius: float) -> AnalyticShape:
     centres = np.array([(x, y) for x in grid for y in grid], dtype=np.float64)
     ext = np.array([half, half, thickness / 2])
-    return AnalyticShape(name, lambda n, rng: sample_holed_plate(n, half, thickness, centres, radius, rng),
-                         (-ext, ext))
+    return AnalyticShape(name, partial(_holed_sampler, half=half, thickness=thickness, centres=centres,
+                                       radius=radius), (-ext, ext))
 
 
 def _spheres(name: str, radii, gap: float) -> AnalyticShape:
@@ -268,7 +286,7 @@ def _spheres(name: str, radii, gap: float) -> AnalyticShape:
     x = np.concatenate([[0.0], np.cumsum(radii[:-1] + radii[1:] + gap)])
     parts = [(4 * np.pi * r * r, partial(_sample_sphere, centre=(c, 0, 0), radius=r)) for c, r in zip(x, radii)]
     lo, hi = np.array([-radii[0], -radii[0], -radii[0]]), np.array([x[-1] + radii[-1], radii[0], radii[0]])
-    return AnalyticShape(name, lambda n, rng: _sample_union(n, parts, rng), (lo, hi))
+    return AnalyticShape(name, partial(_union_sampler, parts=parts), (lo, hi))
 
 
 def _build_hard() -> dict:
