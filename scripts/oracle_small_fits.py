@@ -45,6 +45,7 @@ def main(argv=None) -> int:
     a = ap.parse_args(argv)
 
     from ocmg_o3d.eval import protocol
+    from ocmg_o3d.eval.metrics import angle_errors, rmse
     from ocmg_o3d.initializer import estimate_initial_normals, noise_statistic
     from ocmg_o3d.net.scales import multiscale_fits
 
@@ -59,14 +60,12 @@ def main(argv=None) -> int:
             small = _plane_fits(p, at, ks)
 
             def deg(n):  # (B, F, 3) -> (B, F) unoriented angles to the truth
-                n = n / np.linalg.norm(n, axis=-1, keepdims=True)
-                return np.degrees(np.arccos(np.clip(np.abs((n * truth[at][:, None]).sum(-1)), 0, 1)))
-
-            def rmse(e):
-                return float(np.sqrt(np.mean(e ** 2)))
+                b, f, _ = n.shape
+                return angle_errors(n.reshape(-1, 3), np.repeat(truth[at], f, axis=0), oriented=False).reshape(b, f)
 
             e_fits, e_small = deg(fits), deg(small)
-            row = {"shape": shape.name, "variant": s.variant, "init": rmse(deg(init[at][:, None])[:, 0]),
+            row = {"shape": shape.name, "variant": s.variant,
+                   "init": rmse(angle_errors(init[at], truth[at], oriented=False)),
                    "best_single_fit": min(rmse(e_fits[:, j]) for j in range(e_fits.shape[1])),
                    "oracle_fits": rmse(e_fits.min(axis=1)),
                    "oracle_fits_and_small": rmse(np.minimum(e_fits.min(axis=1), e_small.min(axis=1)))}

@@ -3,7 +3,7 @@
     python scripts/peak_by_stage.py --points 1000000 --out benchmarks/peak_by_stage.json
 
 Wraps the initialiser's, the scale selector's, the patches' and the tiling's main functions and records, for
-each call that raised the process's high-water mark (``VmHWM`` in ``/proc/self/status``, Linux only) by more
+each call that raised the process's high-water mark (``ru_maxrss``, the peak resident size) by more
 than 5 MB, the mark before and after. Nested calls each record their own rise, so the innermost function
 named is the one that allocated. One fresh process; the cloud is generated first (its memory included).
 """
@@ -13,17 +13,15 @@ from __future__ import annotations
 import argparse
 import functools
 import json
+import resource
 import sys
 import time
 from pathlib import Path
 
 
 def _hwm_gb() -> float:
-    with open("/proc/self/status") as f:
-        for line in f:
-            if line.startswith("VmHWM"):
-                return int(line.split()[1]) / 1024 ** 2
-    raise RuntimeError("no VmHWM in /proc/self/status (Linux only)")
+    """The process's peak resident size so far, GB (``ru_maxrss``, in KB on Linux, as the other scripts read it)."""
+    return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024 ** 2
 
 
 def main(argv=None) -> int:
