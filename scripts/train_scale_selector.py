@@ -46,15 +46,16 @@ def _rmse_u(n: np.ndarray, g: np.ndarray) -> float:
     return rmse(angle_errors(n, g, oriented=False))
 
 
-def _cached_fits(fits_cache, stem: str, agg_steps: int, context: int, compute):
+def _cached_fits(fits_cache, stem: str, agg_steps: int, context: int, compute, small=()):
     """``compute()`` -> ``(n, f, init, g)`` at a cloud's queries; with ``fits_cache`` (a folder) read from /
-    written to ``stem`` plus the fit options (``_a``, ``_c``) and ``.npz`` there."""
+    written to ``stem`` plus the fit options (``_a``, ``_c``, ``_s``) and ``.npz`` there."""
     from ocmg_o3d.net.scales import AGG_STEPS
 
     if fits_cache is None:
         return compute()
     key = Path(fits_cache) / (f"{stem}{'' if agg_steps == AGG_STEPS else f'_a{agg_steps}'}"
-                              f"{f'_c{context}' if context else ''}.npz")
+                              f"{f'_c{context}' if context else ''}"
+                              f"{'_s' + '-'.join(map(str, small)) if small else ''}.npz")
     if key.is_file():
         z = np.load(key)
         return z["n"], z["f"], z["init"], z["g"]
@@ -64,7 +65,8 @@ def _cached_fits(fits_cache, stem: str, agg_steps: int, context: int, compute):
     return n, f, init, g
 
 
-def _samples(names, variants, seeds, queries, cache, eval_subset, progress, fits_cache, agg_steps, context):
+def _samples(names, variants, seeds, queries, cache, eval_subset, progress, fits_cache, agg_steps, context,
+             small=()):
     """Per cloud: (shape, variant, fit normals, features, initial normals, targets) at its queries.
 
     With ``fits_cache`` (a folder), each cloud's arrays are read from / written to an ``.npz`` named after the
@@ -90,18 +92,19 @@ def _samples(names, variants, seeds, queries, cache, eval_subset, progress, fits
                         noise = noise_statistic(np.unique(p, axis=0), seed=seed)
                         q = (protocol.eval_subset(len(p)) if eval_subset else
                              np.random.default_rng([seed, 7]).choice(len(p), min(queries, len(p)), replace=False))
-                        n, f = multiscale_fits(p, init, noise=noise, at=q, steps=agg_steps, context=context)
+                        n, f = multiscale_fits(p, init, noise=noise, at=q, steps=agg_steps, context=context,
+                                               small=small)
                         return n, f, init[q], s.normals[q]
 
                     stem = f"{s.shape}_{s.variant}_s{seed}_{'eval' if eval_subset else f'q{queries}'}"
-                    fits = _cached_fits(fits_cache, stem, agg_steps, context, compute)
+                    fits = _cached_fits(fits_cache, stem, agg_steps, context, compute, small)
                     out.append((s.shape, s.variant, *fits))
                     bar.update()
     return out
 
 
 def _scan_samples(names, views, merged, queries, cache, eval_all, progress, fits_cache, agg_steps, context,
-                  seed=0):
+                  seed=0, small=()):
     """:func:`_samples` for virtual depth-camera scans of the meshes ``names``
     (:func:`ocmg_o3d.net.training.load_scan_clouds`: ``views`` single frames and ``merged`` merged scans per mesh,
     the initial normals facing each point's sensor, the CND-modified targets). Variants ``scan-view`` and
@@ -121,11 +124,12 @@ def _scan_samples(names, views, merged, queries, cache, eval_all, progress, fits
             noise = noise_statistic(np.unique(p, axis=0), seed=seed)
             q = (np.arange(len(p)) if eval_all else
                  np.random.default_rng([seed, 7]).choice(len(p), min(queries, len(p)), replace=False))
-            n, f = multiscale_fits(p, c.init, noise=noise, at=q, steps=agg_steps, context=context, tree=c.tree)
+            n, f = multiscale_fits(p, c.init, noise=noise, at=q, steps=agg_steps, context=context, tree=c.tree,
+                                   small=small)
             return n, f, c.init[q], c.target[q]
 
         stem = f"{shape}_{kind}_s{seed}_{'all' if eval_all else f'q{queries}'}"
-        fits = _cached_fits(fits_cache, stem, agg_steps, context, compute)
+        fits = _cached_fits(fits_cache, stem, agg_steps, context, compute, small)
         out.append((shape, kind.rstrip("0123456789"), *fits))
     return out
 
@@ -151,6 +155,9 @@ def main(argv=None) -> int:
                     help="wide fits per point (the config's scale_steps; default ocmg_o3d.net.scales.AGG_STEPS)")
     ap.add_argument("--context", type=int, default=0,
                     help="neighbours of the fits' agreement features (the config's scale_context; 0: none)")
+    ap.add_argument("--small-ks", default="",
+                    help="comma-separated sizes of plane fits of fewer points added after the wide ones (the "
+                         "config's scale_small, or scan_scale_small with --as-scan-selector; BENCHMARKS.md 4u)")
     ap.add_argument("--loss", choices=("cosine", "angle"), default="cosine",
                     help="1 - |cos| or the squared unoriented angle (ocmg_o3d.net.scales.fit_selector)")
     ap.add_argument("--members", type=int, default=1,
@@ -180,7 +187,7 @@ def main(argv=None) -> int:
     from ocmg_o3d.eval import protocol
     from ocmg_o3d.net.checkpoint import save_weights
     from ocmg_o3d.net.network import OCMGNet
-    from ocmg_o3d.net.scales import AGG_STEPS, BALL_KS, ensemble, fit_selector
+    from ocmg_o3d.net.scales import AGG_STEPS, ensemble, fit_selector
     from ocmg_o3d.refine import _resolve_model, shipped_weights_path
 
     warnings.simplefilter("ignore")  # open shapes warn that their global sign is a guess; unoriented here
@@ -192,11 +199,12 @@ def main(argv=None) -> int:
     progress = not a.no_progress
     if a.agg_steps is None:
         a.agg_steps = AGG_STEPS
+    small = tuple(int(k) for k in a.small_ks.split(",") if k.strip())
     members = None
     if a.ensemble_of:  # the members' own fits and features, not the options
         files = a.ensemble_of.split(",")
         sel = ensemble([_resolve_model(f).scale_selector for f in files])
-        a.hidden, a.context, a.agg_steps = sel.hidden, sel.context, sel.n_scales - len(BALL_KS)
+        a.hidden, a.context, a.agg_steps, small = sel.hidden, sel.context, sel.steps, sel.small
         train_queries, members = None, []
         for f in files:  # what each member's file records about its training
             with safe_open(f, "pt") as fh:
@@ -204,20 +212,22 @@ def main(argv=None) -> int:
                                .get("command", f))
     else:
         train = _samples(train_names, variants, seeds, a.queries, a.cache, False, progress, a.fits_cache,
-                         a.agg_steps, a.context)
+                         a.agg_steps, a.context, small)
         if a.scan_views or a.scan_merged:
             train += _scan_samples(train_names, a.scan_views, a.scan_merged, a.queries, a.cache, False, progress,
-                                   a.fits_cache, a.agg_steps, a.context)
+                                   a.fits_cache, a.agg_steps, a.context, small=small)
         cat = [np.concatenate([t[i] for t in train]) for i in (2, 3, 4, 5)]
         train = None
         train_queries = int(len(cat[0]))
         sel = ensemble([fit_selector(*cat, hidden=a.hidden, steps=a.steps, batch_size=a.batch_size, lr=a.lr,
-                                     seed=a.seed + i, context=a.context, loss=a.loss, progress=progress)
+                                     seed=a.seed + i, context=a.context, loss=a.loss, progress=progress,
+                                     small=small)
                         for i in range(a.members)])
-    val = _samples(val_names, variants, [0], a.queries, a.cache, True, progress, a.fits_cache, a.agg_steps, a.context)
+    val = _samples(val_names, variants, [0], a.queries, a.cache, True, progress, a.fits_cache, a.agg_steps, a.context,
+                   small)
     if a.val_scans:  # the held-apart meshes' scans: validated whether or not the selector trained on scans
         val += _scan_samples(val_names, 3, 1, a.queries, a.cache, True, progress, a.fits_cache, a.agg_steps,
-                             a.context)
+                             a.context, small=small)
     rows = {}
     with torch.inference_mode():
         for shape, variant, n, f, init, g in val:
@@ -240,20 +250,25 @@ def main(argv=None) -> int:
     if a.as_scan_selector:  # the model's own selector stays; this one joins it for points with a sensor
         c = net.config
         if net.scale_selector is None or (c.scale_hidden, c.scale_steps, c.scale_context) != (
-                a.hidden, a.agg_steps, a.context):
+                a.hidden, a.agg_steps, a.context) or small != tuple(c.scale_small)[: len(small)]:
             raise SystemExit(f"--as-scan-selector: the model's selector (hidden {c.scale_hidden}, steps "
-                             f"{c.scale_steps}, context {c.scale_context}) must have this one's sizes "
-                             f"({a.hidden}, {a.agg_steps}, {a.context})")
-        new = OCMGNet(replace(c, scan_scale_members=sel.members))
-    else:
+                             f"{c.scale_steps}, context {c.scale_context}, small {list(c.scale_small)}) must have "
+                             f"this one's sizes ({a.hidden}, {a.agg_steps}, {a.context}) and small fits starting "
+                             f"with {list(small)}")
+        new = OCMGNet(replace(c, scan_scale_members=sel.members, scan_scale_small=small))
+    else:  # a scan selector the new fits do not start with cannot stay
+        keep_scan = tuple(net.config.scan_scale_small) == small[: len(net.config.scan_scale_small)]
+        if net.config.scan_scale_members and not keep_scan:
+            raise SystemExit(f"the model's scan selector reads small fits {list(net.config.scan_scale_small)}, "
+                             f"which {list(small)} do not start with")
         new = OCMGNet(replace(net.config, scale_hidden=a.hidden, scale_steps=a.agg_steps,
-                              scale_context=a.context, scale_members=sel.members))
+                              scale_context=a.context, scale_members=sel.members, scale_small=small))
     state = {k: v for k, v in net.state_dict().items() if not k.startswith(f"{slot}.")}
     state.update({f"{slot}.{k}": v for k, v in sel.state_dict().items()})
     new.load_state_dict(state, strict=True)
     record = {"command": "python scripts/train_scale_selector.py " + " ".join(sys.argv[1:] if argv is None else argv),
               "train_shapes": train_names, "val_shapes": val_names, "variants": variants, "agg_steps": a.agg_steps,
-              "context": a.context, "members": sel.members}
+              "context": a.context, "members": sel.members, "small": list(small)}
     if members is not None:  # each member's own training is in its command
         record["ensemble_of"] = members
     else:

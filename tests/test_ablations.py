@@ -22,7 +22,7 @@ def test_configs_older_than_sign_augment_load_as_two_heads():
     assert config_from_dict(d) == CPU_P2P_RES, "a config without sign_augment must mean the paper's two heads"
     assert ADDED_KEYS == {"sign_augment": True, "patch_span": 0.0, "scale_hidden": 0, "scale_steps": 8,
                           "scale_context": 0, "scale_members": 1, "scan_scale_members": 0,
-                          "scan_selector_final": False}
+                          "scan_selector_final": False, "scale_small": (), "scan_scale_small": ()}
     d2 = dict(d)
     del d2["n_patch"]  # any other missing key stays an error
     with pytest.raises(ValueError, match="missing keys \\['n_patch'\\]"):

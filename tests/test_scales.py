@@ -8,8 +8,8 @@ import torch
 from ocmg_o3d.initializer import estimate_initial_normals, noise_statistic
 from ocmg_o3d.net.checkpoint import load_weights, save_weights
 from ocmg_o3d.net.network import CPU_P2P_RES, OCMGNet, config_from_dict
-from ocmg_o3d.net.scales import (_PAIRS, CONTEXT_FEATURES, MIN_POINTS, _smallest_eigen, ensemble, fit_selector,
-                                 multiscale_fits, n_features, n_scales, select_scales)
+from ocmg_o3d.net.scales import (_PAIRS, CONTEXT_FEATURES, MIN_POINTS, _smallest_eigen, ensemble, feature_columns,
+                                 fit_selector, multiscale_fits, n_features, n_scales, select_scales)
 from ocmg_o3d.refine import refine_normals_array
 
 TINY = replace(CPU_P2P_RES, name="tiny-scales", n_patch=48, n_sample=64, qstn_widths=(16, 32, 64),
@@ -250,6 +250,57 @@ def test_an_ensemble_averages_its_members_weights_and_a_model_carries_it(tmp_pat
     assert net.scale_selector.members == 2
     back = _saved_and_applied(net, tmp_path / "ens.safetensors", seed=22)  # strict: every member's tensors
     assert back.scale_selector.members == 2
+
+
+def test_small_fits_follow_the_others_and_a_selector_of_fewer_fits_reads_its_own_out_of_them(tmp_path):
+    """``small``: planes of fewer than 16 points after the wide fits. On a clean cube with its edges a plane of
+    5 points is exact where a 16-point one bends over the edge; the fits before them and their numbers are
+    unchanged (read back with ``feature_columns``), so a scan selector without them shares the fits."""
+    rng = np.random.default_rng(31)
+    p = rng.uniform(-1, 1, size=(20000, 3))
+    axis = np.abs(p).argmax(1)
+    p[np.arange(len(p)), axis] = np.sign(p[np.arange(len(p)), axis])  # onto the cube's faces
+    g = np.zeros_like(p)
+    g[np.arange(len(p)), axis] = np.sign(p[np.arange(len(p)), axis])
+    to_edge = 1.0 - np.sort(np.abs(p), axis=1)[:, 1]
+    edge = (to_edge > 0.1) & (to_edge < 0.2)  # 3-6 spacings from an edge: a 16-point plane still reaches over it
+    n0, f0 = multiscale_fits(p, g, noise=0.01, context=16)
+    n1, f1 = multiscale_fits(p, g, noise=0.01, context=16, small=(5, 8, 12))
+    s0, s1 = n_scales(), n_scales(small=(5, 8, 12))
+    assert n1.shape == (len(p), s1, 3) and f1.shape == (len(p), n_features(s1, 16)) and s1 == s0 + 3
+    assert np.array_equal(n1[:, :s0], n0), "the small fits changed the fits before them"
+    cols = feature_columns(s1, s0, 16)
+    assert np.array_equal(f1[:, cols], f0), "the first fits' features are not where feature_columns says"
+    e16 = _rmse_u(n1[edge, 0], g[edge])
+    e5 = _rmse_u(n1[edge, s0], g[edge])
+    assert e5 < 0.25 * e16, \
+        f"near the edges the 5-point plane's {e5:.2f} deg is not under a quarter of the 16's {e16:.2f}"
+    with pytest.raises(ValueError, match=r"small fits need between 3 and 32 points each; got \[2\]"):
+        multiscale_fits(p, g, noise=0.01, small=(2,))
+    with pytest.raises(ValueError, match="n_first must be between 1 and n_fits"):
+        feature_columns(11, 12)
+    # a model: the first selector with the small fits, the scan selector without; both apply, the scan one's
+    # normals equal those of the same selector given the 11 fits directly
+    cfg = replace(TINY, scale_small=(5, 8, 12), scan_scale_members=1, scale_context=16)
+    old = {k: v for k, v in TINY.to_dict().items() if k not in ("scale_small", "scan_scale_small")}
+    assert config_from_dict(old).scale_small == () and config_from_dict(cfg.to_dict()) == cfg
+    with pytest.raises(ValueError, match=r"scan_scale_small \[8\] must be the first of scale_small"):
+        OCMGNet(replace(cfg, scan_scale_small=(8,)))
+    torch.manual_seed(0)
+    net = OCMGNet(cfg).eval()
+    assert net.scale_selector.n_scales == s1 and net.scale_selector.steps == 8
+    assert net.scan_scale_selector.n_scales == s0 and net.scan_scale_selector.small == ()
+    back = _saved_and_applied(net, tmp_path / "small.safetensors", seed=32)
+    assert back.scale_selector.small == (5, 8, 12)
+    q, _ = _noisy_sphere(MIN_POINTS, 0.02, seed=33)
+    init = estimate_initial_normals(q, seed=0)
+    sensed = np.ones(len(q), bool)
+    both = select_scales(q, init, back.scale_selector, scan_selector=back.scan_scale_selector, sensed=sensed)
+    alone = select_scales(q, init, back.scan_scale_selector)  # computes the 11 fits itself
+    gap = float(np.abs(both - alone).max())
+    assert gap < 1e-6, f"the scan selector's normals read out of the 14 fits are {gap:.1e} off its own"
+    with pytest.raises(ValueError, match="must be the first of the selector's"):
+        select_scales(q, init, back.scan_scale_selector, scan_selector=back.scale_selector, sensed=sensed)
 
 
 def test_a_scan_selector_takes_only_the_points_a_sensor_saw(tmp_path):

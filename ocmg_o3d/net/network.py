@@ -64,6 +64,10 @@ class OCMGConfig:
     selector's normals final: the network does not refine the points whose sensor
     is known (a network trained on closed clouds that makes scans worse; needs
     ``scan_scale_members > 0``).
+    ``scale_small`` adds plane fits of fewer points after the wide ones to the
+    first selector (:func:`ocmg_o3d.net.scales.multiscale_fits`' ``small``;
+    ``()``: none), ``scan_scale_small`` to the scan selector (the first of the
+    first selector's: its fits are read out of those, not computed again).
     """
 
     name: str = "paper"
@@ -99,6 +103,8 @@ class OCMGConfig:
     scale_members: int = 1
     scan_scale_members: int = 0
     scan_selector_final: bool = False
+    scale_small: tuple = ()
+    scan_scale_small: tuple = ()
 
     def to_dict(self) -> dict:
         return {k: list(v) if isinstance(v, tuple) else v for k, v in asdict(self).items()}
@@ -106,11 +112,12 @@ class OCMGConfig:
 
 #: Config keys added after weights were first shipped, with the value that files written before them mean.
 ADDED_KEYS = {"sign_augment": True, "patch_span": 0.0, "scale_hidden": 0, "scale_steps": 8, "scale_context": 0,
-              "scale_members": 1, "scan_scale_members": 0, "scan_selector_final": False}
+              "scale_members": 1, "scan_scale_members": 0, "scan_selector_final": False, "scale_small": (),
+              "scan_scale_small": ()}
 
 #: The config fields of the scale selectors (the network's own tensors do not depend on them).
 SELECTOR_FIELDS = ("scale_hidden", "scale_steps", "scale_context", "scale_members", "scan_scale_members",
-                   "scan_selector_final")
+                   "scan_selector_final", "scale_small", "scan_scale_small")
 #: The state-dict key prefixes of the scale selectors' tensors.
 SELECTOR_PREFIXES = ("scale_selector.", "scan_scale_selector.")
 
@@ -192,14 +199,18 @@ class OCMGNet(nn.Module):
                                    augment=c.sign_augment)
         self.point_head = PointNormalHead(c.pff_width) if c.patch_to_patch else None
         self.residual_gain = nn.Parameter(torch.tensor(RESIDUAL_GAIN)) if c.init_residual else None
-        self.scale_selector = (ScaleSelector(n_scales(c.scale_steps), c.scale_hidden, c.scale_context,
-                                             c.scale_members) if c.scale_hidden else None)
+        self.scale_selector = (ScaleSelector(n_scales(c.scale_steps, c.scale_small), c.scale_hidden, c.scale_context,
+                                             c.scale_members, small=c.scale_small) if c.scale_hidden else None)
         if c.scan_scale_members and not c.scale_hidden:
             raise ValueError("scan_scale_members needs scale_hidden > 0 (the scan selector has the first's sizes)")
         if c.scan_selector_final and not c.scan_scale_members:
             raise ValueError("scan_selector_final needs scan_scale_members > 0 (a scan selector to make final)")
-        self.scan_scale_selector = (ScaleSelector(n_scales(c.scale_steps), c.scale_hidden, c.scale_context,
-                                                  c.scan_scale_members) if c.scan_scale_members else None)
+        if tuple(c.scan_scale_small) != tuple(c.scale_small)[: len(c.scan_scale_small)]:
+            raise ValueError(f"scan_scale_small {list(c.scan_scale_small)} must be the first of scale_small "
+                             f"{list(c.scale_small)} (the scan selector reads the first selector's fits)")
+        self.scan_scale_selector = (ScaleSelector(n_scales(c.scale_steps, c.scan_scale_small), c.scale_hidden,
+                                                  c.scale_context, c.scan_scale_members, small=c.scan_scale_small)
+                                    if c.scan_scale_members else None)
         if c.init_residual:  # start close to the initial normals: small learned part
             with torch.no_grad():
                 self.wnp.linear.weight.mul_(0.1)

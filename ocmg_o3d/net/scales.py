@@ -28,14 +28,15 @@ from scipy.spatial import cKDTree
 from torch import nn
 
 __all__ = ["BALL_KS", "AGG_K", "AGG_STEPS", "MIN_POINTS", "MIN_SCAN_POINTS", "THREADS_MAX_POINTS",
-           "FEATURES_PER_SCALE", "CONTEXT_FEATURES", "n_scales", "n_features", "multiscale_fits", "ScaleSelector",
-           "ensemble", "select_scales", "fit_selector"]
+           "FEATURES_PER_SCALE", "CONTEXT_FEATURES", "n_scales", "n_features", "feature_columns", "multiscale_fits",
+           "ScaleSelector", "ensemble", "select_scales", "fit_selector"]
 
 #: The fits: planes of the ``k`` nearest points for each of :data:`BALL_KS`, then of smoothly weighted,
 #: wider neighbourhoods: the moments of each point's ``AGG_K`` nearest points summed over its own ``AGG_K``
 #: nearest, ``1`` to ``AGG_STEPS`` times (each sum widens the support by about one ``AGG_K`` radius, with
 #: weights falling from the centre). 11 fits by default, from 16 points to about 6 ``AGG_K``-radii across;
-#: a model's config ``scale_steps`` may ask for more wide ones.
+#: a model's config ``scale_steps`` may ask for more wide ones, and its ``scale_small`` for planes of fewer than
+#: 16 points after them (``small``).
 BALL_KS = (16, 24, 32)
 AGG_K = 32
 AGG_STEPS = 8
@@ -60,9 +61,32 @@ _ROWS = 65536
 THREADS_MAX_POINTS = 150_000
 
 
-def n_scales(steps: int = AGG_STEPS) -> int:
-    """Number of fits of :func:`multiscale_fits` with ``steps`` wide fits."""
-    return len(BALL_KS) + int(steps)
+def n_scales(steps: int = AGG_STEPS, small=()) -> int:
+    """Number of fits of :func:`multiscale_fits` with ``steps`` wide fits and the ``small`` ones."""
+    return len(BALL_KS) + int(steps) + len(tuple(small))
+
+
+def feature_columns(n_fits: int, n_first: int, context: int = 0) -> np.ndarray:
+    """Columns of the features of ``n_fits`` fits that are the features of their first ``n_first`` alone.
+
+    The fits of :func:`multiscale_fits` are a sequence whose first ones and their numbers do not depend on
+    what follows (more wide fits, the ``small`` ones), so a selector trained on fewer fits reads its features
+    out of a larger set: ``features[:, feature_columns(S, s, context)]`` equals the ``s``-fit features
+    (tested).
+
+    Returns
+    -------
+    ndarray of int64, shape (n_features(n_first, context),)
+    """
+    if not 1 <= int(n_first) <= int(n_fits):
+        raise ValueError(f"n_first must be between 1 and n_fits ({n_fits}); got {n_first}")
+    s, f = int(n_first), int(n_fits)
+    cols = [np.arange(FEATURES_PER_SCALE * s), FEATURES_PER_SCALE * f + np.arange(s - 1),
+            [FEATURES_PER_SCALE * f + f - 1]]
+    if context:
+        g = FEATURES_PER_SCALE * f + f
+        cols.append(g + np.arange(CONTEXT_FEATURES * s))
+    return np.concatenate([np.asarray(c, dtype=np.int64) for c in cols])
 
 
 def n_features(n_fits: int, context: int = 0) -> int:
@@ -108,11 +132,14 @@ def _smallest_eigen(s6: np.ndarray):
 
 def multiscale_fits(points: np.ndarray, reference: np.ndarray, *, noise: float, at: np.ndarray | None = None,
                     tree: cKDTree | None = None, chunk: int = 16384, workers: int = -1,
-                    steps: int = AGG_STEPS, context: int = 0) -> tuple[np.ndarray, np.ndarray]:
+                    steps: int = AGG_STEPS, context: int = 0, small=()) -> tuple[np.ndarray, np.ndarray]:
     """Plane fits of growing neighbourhoods of each point, with numbers that describe them.
 
     Fits: the plane of the ``k`` nearest points for each ``k`` of
     :data:`BALL_KS` (one KD-tree query, prefix sums), then ``steps`` wider
+    ones, then the planes of the ``k`` nearest points for each ``k`` of
+    ``small`` (fewer than the first ball's 16: sharp features and thin walls
+    that a 16-point plane bends over, BENCHMARKS.md section 4u). The wider
     ones: the moments (count, sum, sum of outer products) of each point's
     ``AGG_K`` nearest are summed over its ``AGG_K`` nearest, and that sum again,
     so step ``s`` weighs points by the number of ``s``-step neighbour paths to
@@ -161,11 +188,16 @@ def multiscale_fits(points: np.ndarray, reference: np.ndarray, *, noise: float, 
         ``scale_context``, at most ``AGG_K``); ``0``: none. With ``context``
         the fits are described at every point, whatever ``at``. The other
         features do not depend on it.
+    small : sequence of int, default ()
+        Sizes of the plane fits after the wide ones (a model's config
+        ``scale_small``), each from 3 to ``AGG_K``. The fits before them and
+        those fits' own numbers are the same with or without them
+        (:func:`feature_columns`).
 
     Returns
     -------
     normals : ndarray, shape (B, S, 3), float64
-        Unit normal of each fit (S = :func:`n_scales`), on the reference's side.
+        Unit normal of each fit (S = :func:`n_scales` of ``steps`` and ``small``), on the reference's side.
     features : ndarray, shape (B, n_features(S)), float32
     """
     from concurrent.futures import ThreadPoolExecutor
@@ -175,6 +207,9 @@ def multiscale_fits(points: np.ndarray, reference: np.ndarray, *, noise: float, 
         raise ValueError(f"steps must be at least 1; got {steps}")
     if not 0 <= context <= AGG_K:
         raise ValueError(f"context must be between 0 and {AGG_K}; got {context}")
+    small = tuple(int(k) for k in small)
+    if any(not 3 <= k <= AGG_K for k in small):
+        raise ValueError(f"small fits need between 3 and {AGG_K} points each; got {list(small)}")
     n = len(points)
     at = np.arange(n) if at is None else np.asarray(at, dtype=np.int64)
     wanted = at
@@ -185,7 +220,8 @@ def multiscale_fits(points: np.ndarray, reference: np.ndarray, *, noise: float, 
     threads = 1 if n > THREADS_MAX_POINTS else max(1, min(_threads(workers), -(-n // int(chunk))))
     pool = ThreadPoolExecutor(threads) if threads > 1 else None
     try:
-        return _fits(points, reference, tree, int(chunk), workers, at, wanted, steps, context, noise, pool, threads)
+        return _fits(points, reference, tree, int(chunk), workers, at, wanted, steps, context, noise, pool, threads,
+                     small)
     finally:
         if pool is not None:
             pool.shutdown()
@@ -234,11 +270,12 @@ class _Adjacency:
         return out
 
 
-def _fits(points, reference, tree, chunk, workers, at, wanted, steps, context, noise, pool, threads):
+def _fits(points, reference, tree, chunk, workers, at, wanted, steps, context, noise, pool, threads, small):
     """:func:`multiscale_fits` on checked arguments; ``pool`` (or ``None``) has ``threads``. The neighbour graph
     lives here only, so that it is freed as soon as it is no longer needed."""
     n = len(points)
     ks = [min(k, n) for k in BALL_KS]
+    ks_small = [min(k, n) for k in small]
     kg = min(AGG_K, n)
     kq = max(kg, ks[-1])
     x = points - points.mean(axis=0)
@@ -252,12 +289,13 @@ def _fits(points, reference, tree, chunk, workers, at, wanted, steps, context, n
     def adjacency(k):
         return _Adjacency(graph, rows, k, n, pool)
 
-    s_n = len(ks) + steps
+    s_n = len(ks) + steps + len(ks_small)
     nrm = np.empty((len(at), s_n, 3))
     feats = np.empty((len(at), n_features(s_n, context)), np.float32)
     per = feats[:, : s_n * FEATURES_PER_SCALE].reshape(len(at), s_n, FEATURES_PER_SCALE)  # a view
     tr = np.empty((len(at), s_n))
-    size = np.log(np.asarray([k / ks[0] for k in ks] + [2.0 + s for s in range(steps)]))
+    size = np.log(np.asarray([k / ks[0] for k in ks] + [2.0 + s for s in range(steps)]
+                             + [k / ks[0] for k in ks_small]))
 
     def describe(j, moments):  # one fit's moments (B, 10) at the queries -> its normal and numbers
         step = max(1, min(_ROWS // threads, -(-len(at) // threads)))  # the threads' temporaries: _ROWS rows
@@ -292,7 +330,10 @@ def _fits(points, reference, tree, chunk, workers, at, wanted, steps, context, n
     for step in range(steps):
         cur = a @ cur
         describe(len(ks) + step, cur[at])
-    cur = a = raw = None  # free before the features are finished
+    cur = a = None
+    for j, k in enumerate(ks_small):
+        describe(len(ks) + steps + j, (adjacency(k) @ raw)[at])
+    raw = None  # free before the features are finished
     if not context:
         graph = None
     per[..., 4] = 0.5 * np.log(tr / tr[:, :1])
@@ -329,16 +370,23 @@ class ScaleSelector(nn.Module):
     members : int, default 1
         MLPs whose weights are averaged (an ensemble; :func:`ensemble`). With
         one, ``mlp`` is that MLP; with more, a list of them.
+    small : sequence of int, default ()
+        The sizes of the small fits among the ``n_scales`` (:func:`multiscale_fits`'
+        ``small``): the fits are ``len(BALL_KS)`` balls, ``steps`` wide ones
+        (the rest) and these.
 
     The features are standardised with the buffers ``feature_mean`` and
     ``feature_std`` (set from the training data, stored with the weights).
     """
 
-    def __init__(self, n_scales: int, hidden: int = 128, context: int = 0, members: int = 1):
+    def __init__(self, n_scales: int, hidden: int = 128, context: int = 0, members: int = 1, small=()):
         super().__init__()
         if int(members) < 1:
             raise ValueError(f"members must be at least 1; got {members}")
         self.n_scales, self.hidden, self.context, self.members = int(n_scales), int(hidden), int(context), int(members)
+        self.small = tuple(int(k) for k in small)
+        if self.steps < 1:
+            raise ValueError(f"n_scales {n_scales} with small fits {list(self.small)} leaves no wide fit")
         f = n_features(n_scales, self.context)
         self.register_buffer("feature_mean", torch.zeros(f))
         self.register_buffer("feature_std", torch.ones(f))
@@ -347,6 +395,11 @@ class ScaleSelector(nn.Module):
             return nn.Sequential(nn.Linear(f, hidden), nn.ReLU(), nn.Linear(hidden, hidden), nn.ReLU(),
                                  nn.Linear(hidden, n_scales + 1))
         self.mlp = mlp() if self.members == 1 else nn.ModuleList([mlp() for _ in range(self.members)])
+
+    @property
+    def steps(self) -> int:
+        """Number of wide fits (:func:`multiscale_fits`' ``steps``)."""
+        return self.n_scales - len(BALL_KS) - len(self.small)
 
     def weights(self, features: torch.Tensor) -> torch.Tensor:
         """``(B, F)`` features -> ``(B, S + 1)`` weights summing to 1 (the last one: the reference normal's;
@@ -379,11 +432,12 @@ def ensemble(selectors) -> ScaleSelector:
                          f"{[s.members for s in sels]}")
     first = sels[0]
     for s in sels[1:]:
-        if (s.n_scales, s.context, s.hidden) != (first.n_scales, first.context, first.hidden) or not (
+        if (s.n_scales, s.context, s.hidden, s.small) != (first.n_scales, first.context, first.hidden,
+                                                          first.small) or not (
                 torch.equal(s.feature_mean, first.feature_mean) and torch.equal(s.feature_std, first.feature_std)):
             raise ValueError("ensemble members must share the fits, the context, the size and the feature "
                              "standardisation (train them on the same data)")
-    out = ScaleSelector(first.n_scales, first.hidden, first.context, members=len(sels))
+    out = ScaleSelector(first.n_scales, first.hidden, first.context, members=len(sels), small=first.small)
     with torch.no_grad():
         out.feature_mean.copy_(first.feature_mean)
         out.feature_std.copy_(first.feature_std)
@@ -411,27 +465,37 @@ def select_scales(points: np.ndarray, init: np.ndarray, selector: ScaleSelector,
     chunk : int, default 8192
         Points per pass of the selector.
     scan_selector : ScaleSelector, optional
-        Used instead of ``selector`` at the points of ``sensed`` (the same fits
-        and features; ``selector``'s output elsewhere is what it is without it).
+        Used instead of ``selector`` at the points of ``sensed`` (the same
+        context and wide fits; it may have fewer, then it reads the first of
+        ``selector``'s, :func:`feature_columns`; ``selector``'s output elsewhere
+        is what it is without it).
     sensed : ndarray, shape (N,), bool, optional
         The points whose sensor is known; ``None``: none.
     """
     from ..initializer import noise_statistic
 
+    use_scan = scan_selector is not None and sensed is not None and sensed.any()
+    if use_scan and ((scan_selector.context, scan_selector.steps) != (selector.context, selector.steps) or
+                     scan_selector.small != selector.small[: len(scan_selector.small)]):
+        raise ValueError(f"the scan selector's fits (context {scan_selector.context}, {scan_selector.steps} wide, "
+                         f"small {list(scan_selector.small)}) must be the first of the selector's (context "
+                         f"{selector.context}, {selector.steps} wide, small {list(selector.small)})")
     noise = noise_statistic(np.unique(points, axis=0), seed=seed)
-    normals, feats = multiscale_fits(points, init, noise=noise, tree=tree, steps=selector.n_scales - len(BALL_KS),
-                                    context=selector.context)
+    normals, feats = multiscale_fits(points, init, noise=noise, tree=tree, steps=selector.steps,
+                                     context=selector.context, small=selector.small)
     out = np.empty_like(init)
     dtype = next(selector.parameters()).dtype
     device = next(selector.parameters()).device
 
     def apply(sel, rows):
+        s_n = sel.n_scales
+        f = feats[rows] if s_n == selector.n_scales else feats[rows][:, feature_columns(selector.n_scales, s_n,
+                                                                                        sel.context)]
         with torch.inference_mode():
-            n = sel(torch.from_numpy(normals[rows]).to(device, dtype), torch.from_numpy(feats[rows]).to(device, dtype),
+            n = sel(torch.from_numpy(normals[rows][:, :s_n]).to(device, dtype), torch.from_numpy(f).to(device, dtype),
                     torch.from_numpy(init[rows]).to(device, dtype))
         return n.double().cpu().numpy()
 
-    use_scan = scan_selector is not None and sensed is not None and sensed.any()
     for c0 in range(0, len(points), int(chunk)):
         sl = slice(c0, c0 + int(chunk))
         if not (use_scan and sensed[sl].all()):  # a chunk the scan selector takes whole is not computed twice
@@ -447,7 +511,7 @@ def select_scales(points: np.ndarray, init: np.ndarray, selector: ScaleSelector,
 def fit_selector(normals: np.ndarray, features: np.ndarray, reference: np.ndarray, target: np.ndarray, *,
                  hidden: int = 128, steps: int = 8000, batch_size: int = 2048, lr: float = 1e-3,
                  weight_decay: float = 1e-4, seed: int = 0, context: int = 0, loss: str = "cosine",
-                 progress: bool = True) -> ScaleSelector:
+                 progress: bool = True, small=()) -> ScaleSelector:
     """Train a :class:`ScaleSelector` on sampled queries (unoriented loss).
 
     Parameters
@@ -471,6 +535,8 @@ def fit_selector(normals: np.ndarray, features: np.ndarray, reference: np.ndarra
         angles measures).
     progress : bool, default True
         A tqdm bar.
+    small : sequence of int, default ()
+        The features' small fits (:func:`multiscale_fits`' ``small``), recorded on the selector.
     """
     from tqdm import tqdm
 
@@ -485,7 +551,7 @@ def fit_selector(normals: np.ndarray, features: np.ndarray, reference: np.ndarra
     if f.shape[1] != n_features(n.shape[1], context):
         raise ValueError(f"features have {f.shape[1]} columns; {n.shape[1]} fits with context {context} need "
                          f"{n_features(n.shape[1], context)}")
-    sel = ScaleSelector(n.shape[1], hidden, context)
+    sel = ScaleSelector(n.shape[1], hidden, context, small=small)
     with torch.no_grad():
         sel.feature_mean.copy_(f.mean(0))
         sel.feature_std.copy_(f.std(0).clamp_min(1e-6))
