@@ -22,12 +22,14 @@ def test_shipped_weights_load_strictly_and_hash_matches():
     assert sha256_of(path) == recorded
     # the network, its per-point scale selector (three members, with the neighbours' agreement features) and
     # the second one for points whose sensor is known (three members trained with virtual scans in the mix),
-    # whose normals are final there (the network does not refine them: BENCHMARKS.md section 7)
+    # whose normals are final there (the network does not refine them: BENCHMARKS.md section 7); the first
+    # selector also weighs planes of 5, 8 and 12 points (section 4v), the scan selector not
     shipped = replace(CPU_P2P_RES, scale_hidden=128, scale_context=16, scale_members=3, scan_scale_members=3,
-                      scan_selector_final=True)
+                      scan_selector_final=True, scale_small=(5, 8, 12))
     net = load_weights(path, config=shipped)  # strict: hash, config, every tensor
     assert net.config == shipped and net.scale_selector is not None and not net.training
     assert net.scan_scale_selector is not None and net.scan_scale_selector.members == 3
+    assert net.scale_selector.small == (5, 8, 12) and net.scan_scale_selector.small == ()
 
 
 @pytest.mark.parametrize("name", sorted(SHIPPED_MODELS))
