@@ -74,6 +74,15 @@ def feature_columns(n_fits: int, n_first: int, context: int = 0) -> np.ndarray:
     out of a larger set: ``features[:, feature_columns(S, s, context)]`` equals the ``s``-fit features
     (tested).
 
+    Parameters
+    ----------
+    n_fits : int
+        Fits of the larger set (its features have ``n_features(n_fits, context)`` columns).
+    n_first : int
+        How many of its first fits are wanted, 1 to ``n_fits``.
+    context : int, default 0
+        The features' ``context`` (:func:`multiscale_fits`); the same for both sets.
+
     Returns
     -------
     ndarray of int64, shape (n_features(n_first, context),)
@@ -487,13 +496,11 @@ def select_scales(points: np.ndarray, init: np.ndarray, selector: ScaleSelector,
     dtype = next(selector.parameters()).dtype
     device = next(selector.parameters()).device
 
-    def apply(sel, rows):
-        s_n = sel.n_scales
-        f = feats[rows] if s_n == selector.n_scales else feats[rows][:, feature_columns(selector.n_scales, s_n,
-                                                                                        sel.context)]
+    def apply(sel, rows, cols=None):  # cols: the columns of sel's features when it has fewer fits (scan selector)
+        f = feats[rows] if cols is None else feats[rows][:, cols]
         with torch.inference_mode():
-            n = sel(torch.from_numpy(normals[rows][:, :s_n]).to(device, dtype), torch.from_numpy(f).to(device, dtype),
-                    torch.from_numpy(init[rows]).to(device, dtype))
+            n = sel(torch.from_numpy(normals[rows, : sel.n_scales]).to(device, dtype),
+                    torch.from_numpy(f).to(device, dtype), torch.from_numpy(init[rows]).to(device, dtype))
         return n.double().cpu().numpy()
 
     for c0 in range(0, len(points), int(chunk)):
@@ -502,8 +509,10 @@ def select_scales(points: np.ndarray, init: np.ndarray, selector: ScaleSelector,
             out[sl] = apply(selector, sl)
     if use_scan:
         rows = np.flatnonzero(sensed)
+        cols = (None if scan_selector.n_scales == selector.n_scales else
+                feature_columns(selector.n_scales, scan_selector.n_scales, selector.context))
         for c0 in range(0, len(rows), int(chunk)):
-            out[rows[c0: c0 + int(chunk)]] = apply(scan_selector, rows[c0: c0 + int(chunk)])
+            out[rows[c0: c0 + int(chunk)]] = apply(scan_selector, rows[c0: c0 + int(chunk)], cols)
     out /= np.linalg.norm(out, axis=1, keepdims=True)
     return out
 
