@@ -111,6 +111,10 @@ _CLOSED_MAX = 0.25
 #: their image cell (_occluded_share)
 _OCCLUDED_MAX = 0.1
 _LAYER_DEPTH = 0.05
+_VIEW_ROWS = 2000
+_VIEW_MARGIN = 0.05
+_VIEW_ONE_SIDED = 0.9
+_VIEW_DISTANCES = (1.0, 2.0, 4.0, 8.0)
 #: the origin's one-sided check takes neighbours as one sign-consistent region when their oriented normals are
 #: less than 120 deg apart (:func:`_sign_regions`)
 _SIDE_MIN_DOT = -0.5
@@ -608,6 +612,7 @@ class _Oriented:
     guess: np.ndarray
     across: np.ndarray | None = None
     closed: np.ndarray | None = None
+    view: tuple | None = None
 
 
 def _initial_normals(pts: np.ndarray, *, k: int | None = None, k_mst: int | None = None,
@@ -663,7 +668,7 @@ def _initial_normals(pts: np.ndarray, *, k: int | None = None, k_mst: int | None
                 out_rays = np.zeros((len(pts), 3))
                 out_rays[~iso] = sub.rays
             return _Oriented(normals, replace(sub.info, n_isolated=sub.info.n_isolated + int(iso.sum())),
-                             out_rays, guess, across, closed)
+                             out_rays, guess, across, closed, sub.view)
     stat = float("nan")
     if k is None or ((sign_repair or poisson_signs) and rays is None):
         stat = noise_statistic(uq, seed=seed)
@@ -794,6 +799,7 @@ def _initial_normals(pts: np.ndarray, *, k: int | None = None, k_mst: int | None
     open_pts = ~closed[label]
     orientation = "outward"
     guess = np.zeros(n, dtype=bool)
+    view = None
     out_rays = None
     origin = -centre / scale  # the file's origin, in the normalised frame
     # a cloud stored in its camera's frame: every point of an open component faces the origin. Closed
@@ -808,7 +814,8 @@ def _initial_normals(pts: np.ndarray, *, k: int | None = None, k_mst: int | None
     # and they judge one side per sign-consistent region, not per component: a noisy frame's MST signs go ragged
     # within a component (five_people.pcd at 100K / 200K points, two draws each: its largest component 31 % facing
     # the camera; the share per component 0.759 / 0.838 / 0.780 / 0.747, per region 0.841 / 0.933 / 0.901 / 0.905)
-    ok, stats = origin_is_sensor(uq, seen, area, _sign_regions(uq, seen, label, nbrs), origin=origin)
+    regions = _sign_regions(uq, seen, label, nbrs)
+    ok, stats = origin_is_sensor(uq, seen, area, regions, origin=origin)
     if ok and origin_rule and not open_pts.all():
         # a "closed" component of one layer as seen from the origin is an open surface whose MST orientation
         # went ragged (small vector area): one view sees no surface behind another (five_people.pcd: a
@@ -831,6 +838,8 @@ def _initial_normals(pts: np.ndarray, *, k: int | None = None, k_mst: int | None
         # no sensor: each open component keeps the MST's consistent orientation, turned outward: a guess
         guess = open_pts
         orientation = "guess"
+        view = _one_view(uq[open_pts], seen[open_pts], area[open_pts], regions[open_pts],
+                         float(np.median(dist[open_pts, 1])), seed=seed)
         warnings.warn(
             f"{int(guess[inverse].sum())} of {len(pts)} points lie on open surfaces (scans, scenes) and no "
             f"viewpoint was given; the origin does not pass as their sensor (seen away from grazing "
@@ -842,7 +851,7 @@ def _initial_normals(pts: np.ndarray, *, k: int | None = None, k_mst: int | None
     info = InitInfo(k, k_mst, stat, n, int(n_comp), flipped, repaired, orientation=orientation,
                     open_points=int(open_pts[inverse].sum()), poisson_points=checked)
     return _Oriented(out, info, out_rays, guess[inverse], None if across is None or (across > 0).all() else
-                     across[inverse], closed[label][inverse])
+                     across[inverse], closed[label][inverse], view)
 
 
 def _sign_regions(points: np.ndarray, normals: np.ndarray, label: np.ndarray, nbrs: np.ndarray,
@@ -892,12 +901,93 @@ def _occluded_share(points: np.ndarray, origin: np.ndarray, nn: float) -> float:
     e2 = np.cross(m, e1)
     cell = 2.0 * max(nn, 1e-12) / float(np.quantile(z, 0.05))  # the nearest points' spacing: they cover their cells
     ij = np.floor(np.stack([d @ e1 / z, d @ e2 / z], axis=1) / cell).astype(np.int64)
-    _, key = np.unique(ij, axis=0, return_inverse=True)
+    ij -= ij.min(axis=0)
+    _, key = np.unique(ij[:, 0] * (int(ij[:, 1].max()) + 1) + ij[:, 1], return_inverse=True)  # cells, one key each
     r = np.linalg.norm(d, axis=1)
     nearest = np.full(key.max() + 1, np.inf)
     np.minimum.at(nearest, key.reshape(-1), r)
     depth = _LAYER_DEPTH * float(np.linalg.norm(np.ptp(points, axis=0)))
     return float((r > nearest[key.reshape(-1)] + depth).sum()) / len(points)
+
+
+def _one_view(points: np.ndarray, normals: np.ndarray, area: np.ndarray, regions: np.ndarray, nn: float, *,
+              seed: int = 0, max_rows: int = _VIEW_ROWS) -> tuple[bool, dict]:
+    """Whether open ``points`` (N, 3) are one layer that a single sensor saw, wherever it was.
+
+    A sensor at ``c`` sees each point from the side its normal faces: ``s_r n_i . (c - p_i) > 0``, with one
+    sign ``s_r`` per sign-consistent region (``regions`` (N,) int; the MST's signs may be ragged). A linear
+    programme (least hinge loss, area ``area`` weighted, margin :data:`_VIEW_MARGIN` of the diagonal, ``c``
+    within :data:`~ocmg_o3d.viewpoint.MAX_DISTANCE` diagonals; on at most ``max_rows`` points drawn with
+    ``seed``, the regions' signs taken again from its ``c``, three rounds) gives the signs and a far place
+    that sees the points' faces. A far place hides parts of a view that its own camera saw, so the sensor is
+    looked for at :data:`_VIEW_DISTANCES` diagonals along that direction and along the signed normals' mean:
+    the points are one view when, from one of those places, at least :data:`_VIEW_ONE_SIDED` of their area
+    faces it one-sided per region and less than :data:`_OCCLUDED_MAX` of them lie behind others
+    (:func:`_occluded_share`, ``nn`` the point spacing). A depth frame passes; the two sheets of a thin slab,
+    or views from several sides, do not (each hides the other from any one place).
+
+    Returns ``(ok, stats)``: ``one_sided``, ``occluded``, ``sensor`` (3,) of the first place that passes
+    (else of the one with the least occluded share), in the points' frame.
+    """
+    from scipy.optimize import linprog
+    from scipy.sparse import csr_matrix, identity
+    from scipy.sparse import hstack as sp_hstack
+
+    from .viewpoint import MAX_DISTANCE
+
+    n = len(points)
+    rng = np.random.default_rng([seed, 7])
+    sub = np.sort(rng.choice(n, max_rows, replace=False)) if n > max_rows else np.arange(n)
+    p, nrm, w, reg = points[sub], normals[sub], area[sub] / area[sub].sum(), regions[sub]
+    lo, hi = points.min(axis=0), points.max(axis=0)
+    diag = float(np.linalg.norm(hi - lo)) or 1.0
+    mid = (lo + hi) / 2.0
+    _, rid = np.unique(reg, return_inverse=True)
+    sign = np.ones(rid.max() + 1)
+    m = len(p)
+    cost = np.concatenate([np.zeros(3), w])
+    bounds = [(float(x - MAX_DISTANCE * diag), float(x + MAX_DISTANCE * diag)) for x in mid] + [(0, None)] * m
+    far = mid
+    for _ in range(3):
+        sn = nrm * sign[rid][:, None]
+        # -s n . c - slack <= -margin - s n . p
+        a = sp_hstack([csr_matrix(-sn), -identity(m, format="csr")], format="csr")
+        b = -_VIEW_MARGIN * diag - np.einsum("ij,ij->i", sn, p)
+        res = linprog(cost, A_ub=a, b_ub=b, bounds=bounds, method="highs")
+        if res.status != 0:
+            break
+        far = res.x[:3]
+        f = np.sign(np.einsum("ij,ij->i", nrm, far - p))
+        new = np.sign(np.bincount(rid, weights=w * f, minlength=len(sign)))
+        new[new == 0] = 1.0
+        if np.array_equal(new, sign):
+            break
+        sign = new
+    wa = area / area.sum()
+    _, rall = np.unique(regions, return_inverse=True)
+    ws = np.bincount(rall, weights=wa)
+    mean_n = (nrm * (sign[rid] * w)[:, None]).sum(axis=0)
+    best = {"one_sided": 0.0, "occluded": 1.0, "sensor": far}
+    for d in (far - mid, mean_n):
+        length = float(np.linalg.norm(d))
+        if length <= 1e-12:
+            continue
+        for t in _VIEW_DISTANCES:
+            c = mid + d * (t * diag / length)
+            fa = (np.einsum("ij,ij->i", normals, c - points) > 0).astype(np.float64)
+            fs = np.bincount(rall, weights=wa * fa, minlength=len(ws))
+            one_sided = float(np.maximum(fs, ws - fs).sum())
+            if one_sided < _VIEW_ONE_SIDED:
+                continue
+            occluded = _occluded_share(points, c, nn)
+            if occluded < best["occluded"]:
+                best = {"one_sided": one_sided, "occluded": occluded, "sensor": c}
+            if occluded < _OCCLUDED_MAX:
+                break
+        if best["occluded"] < _OCCLUDED_MAX:
+            break
+    ok = best["one_sided"] >= _VIEW_ONE_SIDED and best["occluded"] < _OCCLUDED_MAX
+    return ok, best
 
 
 def closed_points(pts: np.ndarray, *, seed: int = 0, origin_rule: bool = True,

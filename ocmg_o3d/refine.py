@@ -196,7 +196,12 @@ def refine_normals_array(points, *, viewpoint=None, init=None, model=None, mode:
         sensor's frame), and its normals are final there (config
         ``scan_selector_final``; the network, trained on closed clouds, made
         held-apart scans worse): a cloud whose every point has a sensor
-        does not run the network at all.
+        does not run the network at all. Open surfaces without a sensor
+        that one sensor could have seen, wherever it was (one layer from
+        some place, every point facing it: a depth frame whose sensor is
+        not known, not a thin slab's two sheets nor views from several
+        sides), are treated as sensed here too; their global sign stays a
+        guess.
     mode : {"fast", "balanced", "accurate"}, default "fast"
         For a patch-to-patch model, how many query patches to run:
         ``fast`` spaces queries one kept-neighbourhood apart and drops those
@@ -409,6 +414,7 @@ def _refine_cloud(pts, init, net, mode, batch_size, seed, flip_margin, progress,
             res[-1][iso] = 0.0
         return res
     guess = across = None
+    one_view = False  # open points without a sensor that one sensor could have seen (a depth frame, sensor unknown)
     check = False  # the Poisson check of the refined signs (noisy closed clouds, built-in initialiser)
     if init is None:
         from .initializer import refined_check_due
@@ -416,6 +422,7 @@ def _refine_cloud(pts, init, net, mode, batch_size, seed, flip_margin, progress,
         oriented = _initial_normals(pts, seed=seed, rays=rays, drop_isolated=False, origin_rule=origin_rule,
                                     poisson_signs=poisson_signs, closed_hint=closed_hint)
         init, rays, guess, across = oriented.normals, oriented.rays, oriented.guess, oriented.across
+        one_view = oriented.view is not None and oriented.view[0]
         if across is not None:
             # the selector and the network see the sides of thin walls agreeing, as the MST left them and as in
             # training (on the clean narrow gap of BENCHMARKS.md section 4r, unoriented 6.41 with the walls'
@@ -433,12 +440,18 @@ def _refine_cloud(pts, init, net, mode, batch_size, seed, flip_margin, progress,
 
         # points a sensor saw (a viewpoint, or the origin rule) take the selector trained with scans, if any
         sensed = None if rays is None else rays.any(axis=1)
+        if one_view and guess.any() and not parts:
+            # ... and open points that one sensor could have seen, wherever it was (a depth frame whose sensor is
+            # not known; not a thin slab's two sheets): the scan selector is better on them than the first
+            # selector and the network (BENCHMARKS.md section 4y)
+            sensed = guess.copy() if sensed is None else sensed | guess
         scan_final = cfg.scan_selector_final and sensed is not None
         if len(pts) >= (MIN_SCAN_POINTS if scan_final and sensed.all() else MIN_POINTS):
             cloud.init = init = select_scales(cloud.points, init, net.scale_selector, seed=seed, tree=cloud.tree,
                                               scan_selector=getattr(net, "scan_scale_selector", None), sensed=sensed)
             if scan_final and not parts:
-                if sensed.all():  # nothing left for the network (every sign comes from a sensor)
+                # nothing left for the network (every sign from a sensor; or a guess, the confidence not asked for)
+                if sensed.all() and (not confidence or (rays is not None and rays.any(axis=1).all())):
                     return _apply_sensor(init.copy(), np.zeros(len(pts)) if confidence else None, rays, guess)
                 final = sensed
     if cfg.patch_span:

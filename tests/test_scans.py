@@ -438,3 +438,44 @@ def test_scan_training_clouds_are_seeded_and_faced(tmp_path):
     assert not np.array_equal(other[0].points, clouds[0].points), "seed did not change the scan"
     with pytest.raises(ValueError, match="views"):
         training.load_scan_clouds(str(tmp_path), views=0, merged=0)
+
+
+def test_one_view_tells_a_depth_frame_from_two_sheets_and_from_several_views(views):
+    """An open cloud without a sensor is taken as one view when some place sees it one layer, every point
+    from the side its normal faces (``_one_view``): a frame far from its camera is, views of a torus from
+    three sides are not, nor are the two sheets of a slab, however their signs lie (sheets closer than
+    ``_LAYER_DEPTH`` of the diagonal read as one noisy layer, as the test split's thin slab does at med noise)."""
+    from ocmg_o3d.initializer import _initial_normals, _one_view
+
+    single = _initial_normals(views["single"].points, seed=0)
+    assert single.info.orientation == "guess" and single.view is not None
+    ok, stats = single.view
+    assert ok, f"one view of a torus not taken as one: {stats}"
+    merged = _initial_normals(views["merged"].points, seed=0)
+    assert merged.info.orientation == "guess" and not merged.view[0], f"three views taken as one: {merged.view[1]}"
+    # a slab 0.1 thick (0.07 of its diagonal): two 1 x 1 sheets facing apart, one sign region each
+    rng = np.random.default_rng(0)
+    n = 4000
+    p = np.c_[rng.uniform(0, 1, (2 * n, 2)), np.repeat([0.0, 0.1], n)]
+    nrm = np.zeros((2 * n, 3))
+    nrm[:n, 2], nrm[n:, 2] = -1.0, 1.0
+    nn = float(np.median(cKDTree(p).query(p, k=2)[0][:, 1]))
+    for regions in (np.repeat([0, 1], n), np.zeros(2 * n, dtype=np.int64)):
+        ok, stats = _one_view(p, nrm, np.ones(2 * n), regions, nn)
+        assert not ok and stats["occluded"] >= 0.1, f"a slab's two sheets taken as one view: {stats}"
+    ok, stats = _one_view(p[n:], nrm[n:], np.ones(n), np.zeros(n, dtype=np.int64), nn)
+    assert ok and stats["occluded"] < 0.1, f"one sheet not taken as one view: {stats}"
+
+
+def test_a_view_without_its_sensor_gets_the_normals_it_would_get_with_it(views):
+    """One view, its sensor unknown: the scan selector's normals are final, as with the sensor given; only
+    the global sign (a guess) and the confidence (at most 0.5) differ (BENCHMARKS.md section 4y)."""
+    s = views["single"]
+    idx = np.sort(np.random.default_rng(0).choice(len(s.points), 8000, replace=False))
+    p = s.points[idx]
+    with_sensor, _ = oc.refine_normals_array(p, viewpoint=s.sensors[0])
+    with pytest.warns(oc.OrientationWarning):
+        without, conf = oc.refine_normals_array(p)
+    gap = float(np.degrees(np.arccos(np.clip(np.abs(np.einsum("ij,ij->i", with_sensor, without)), 0, 1))).max())
+    assert gap < 1e-5, f"unoriented normals {gap:.2e} deg apart with and without the sensor"
+    assert conf.max() <= 0.5 and np.isfinite(conf).all(), conf.max()
