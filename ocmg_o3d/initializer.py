@@ -111,8 +111,14 @@ _CLOSED_MAX = 0.25
 #: their image cell (_occluded_share)
 _OCCLUDED_MAX = 0.1
 _LAYER_DEPTH = 0.05
+#: an open cloud without a sensor is one view (_one_view) when from one place at least _VIEW_ONE_SIDED of its area
+#: faces that place (one-sided per sign region) and under _OCCLUDED_MAX of its points lie behind others; the place
+#: from a linear programme on _VIEW_ROWS points (margin _VIEW_MARGIN diagonals, at most _VIEW_SECONDS), tried at
+#: _VIEW_DISTANCES diagonals (BENCHMARKS.md section 4y: every guessed view of the test meshes passes, no merged scan
+#: seen from all round, no cloud of the thin slab except at med noise)
 _VIEW_ROWS = 2000
 _VIEW_MARGIN = 0.05
+_VIEW_SECONDS = 10.0
 _VIEW_ONE_SIDED = 0.9
 _VIEW_DISTANCES = (1.0, 2.0, 4.0, 8.0)
 #: the origin's one-sided check takes neighbours as one sign-consistent region when their oriented normals are
@@ -953,8 +959,8 @@ def _one_view(points: np.ndarray, normals: np.ndarray, area: np.ndarray, regions
         # -s n . c - slack <= -margin - s n . p
         a = sp_hstack([csr_matrix(-sn), -identity(m, format="csr")], format="csr")
         b = -_VIEW_MARGIN * diag - np.einsum("ij,ij->i", sn, p)
-        res = linprog(cost, A_ub=a, b_ub=b, bounds=bounds, method="highs")
-        if res.status != 0:
+        res = linprog(cost, A_ub=a, b_ub=b, bounds=bounds, method="highs", options={"time_limit": _VIEW_SECONDS})
+        if res.status != 0 or res.x is None:  # not solved in time (never seen): the signed normals' mean only
             break
         far = res.x[:3]
         f = np.sign(np.einsum("ij,ij->i", nrm, far - p))

@@ -6,9 +6,13 @@ runs the initialiser and prints, for the clouds whose global sign is a guess (op
 as one view and the two numbers that decide it (the one-sided share and the occluded share seen from the place
 found). The refiner makes the scan selector's normals final on the clouds that pass.
 
-Example (the rows of section 4y; about 4 min on 2 cores)::
+With ``--open-sheet`` it also refines one open sheet that is not a scan (the top face of the test split's thin slab,
+``pcpnet_sheet_analytic``, its six protocol clouds, ~47K points each) with the rule and without it (the test made to
+answer no), and prints the unoriented RMSE of both: the cost of the rule where it is wrong.
 
-    python scripts/one_view_verdicts.py --shapes test --protocol test --out out/one_view.json
+Example (the rows of section 4y; about 30 min on 2 cores, most of it the 138 protocol clouds)::
+
+    python scripts/one_view_verdicts.py --shapes test --protocol test --open-sheet --out out/one_view.json
 """
 from __future__ import annotations
 
@@ -30,6 +34,38 @@ def _verdict(points, seed: int) -> dict:
     return row
 
 
+def _open_sheet(seed: int) -> list[dict]:
+    import numpy as np
+
+    import ocmg_o3d as oc
+    from ocmg_o3d import initializer
+    from ocmg_o3d.eval.protocol import list_shapes, make_variants
+
+    def rmse(m, n):
+        e = np.degrees(np.arccos(np.clip(np.abs(np.einsum("ij,ij->i", m, n)), 0.0, 1.0)))
+        return float(np.sqrt((e ** 2).mean()))
+
+    rule = initializer._one_view
+    out = []
+    print("open sheet (the slab's top face) | points | one view | unoriented RMSE with the rule | without")
+    for var in make_variants(list_shapes("test", names=["pcpnet_sheet_analytic"])[0]):
+        top = var.normals[:, 2] > 0.9  # the slab's top face: one open sheet, sampled like the protocol's clouds
+        p, n = var.points[top], var.normals[top]
+        row = {"variant": var.variant, "n_points": int(top.sum()), **_verdict(p, seed)}
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")
+            row["with_rule"] = rmse(oc.refine_normals_array(p, seed=seed)[0], n)
+            try:
+                initializer._one_view = lambda *args, **kw: (False, rule(*args, **kw)[1])
+                row["without_rule"] = rmse(oc.refine_normals_array(p, seed=seed)[0], n)
+            finally:
+                initializer._one_view = rule
+        print(f"{var.variant} | {row['n_points']} | {row.get('one_view')} | {row['with_rule']:.2f} | "
+              f"{row['without_rule']:.2f}", flush=True)
+        out.append(row)
+    return out
+
+
 def main(argv=None) -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--shapes", default="test", help="meshes whose virtual scans are judged ('' for none)")
@@ -38,6 +74,7 @@ def main(argv=None) -> None:
     ap.add_argument("--n-points", type=int, default=100_000, help="points per protocol cloud")
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--out", default=None, help="JSON file for the rows")
+    ap.add_argument("--open-sheet", action="store_true", help="also refine the slab's top face with and without")
     a = ap.parse_args(argv)
 
     from tqdm import tqdm
@@ -62,9 +99,10 @@ def main(argv=None) -> None:
         sel = [r for r in rows if r["cloud"] == cloud]
         print(f"{cloud}: {len(sel)} clouds, {sum(bool(r['guess_points']) for r in sel)} with guessed signs, "
               f"{sum(bool(r.get('one_view')) for r in sel)} taken as one view")
+    sheet = _open_sheet(a.seed) if a.open_sheet else []
     if a.out:
         with open(a.out, "w") as f:
-            json.dump(rows, f, indent=1)
+            json.dump({"verdicts": rows, "open_sheet": sheet}, f, indent=1)
         print("wrote", a.out)
 
 
