@@ -10,9 +10,15 @@ With ``--open-sheet`` it also refines one open sheet that is not a scan (the top
 ``pcpnet_sheet_analytic``, its six protocol clouds, ~47K points each) with the rule and without it (the test made to
 answer no), and prints the unoriented RMSE of both: the cost of the rule where it is wrong.
 
+With ``--real DIR`` it also takes the real frames of DIR (PCD files that record their sensor), drops NaN points,
+draws 100K (seeded), moves them by ``--shift`` metres so that the origin no longer passes as their sensor (a frame
+registered into another frame), and refines each three ways: with the moved sensor given, without it (the rule),
+and without it with the rule made to answer no; it prints the angles between them and the facing % of each.
+
 Example (the rows of section 4y; about 30 min on 2 cores, most of it the 138 protocol clouds)::
 
     python scripts/one_view_verdicts.py --shapes test --protocol test --open-sheet --out out/one_view.json
+    python scripts/one_view_verdicts.py --shapes '' --protocol '' --real ../shared/data/scans --out out/real.json
 """
 from __future__ import annotations
 
@@ -66,6 +72,59 @@ def _open_sheet(seed: int) -> list[dict]:
     return out
 
 
+def _real(folder: str, shift: list, seed: int, n_points: int = 100_000) -> list[dict]:
+    import time
+    from pathlib import Path
+
+    import numpy as np
+
+    import ocmg_o3d as oc
+    from ocmg_o3d import initializer
+    from ocmg_o3d.cloud_io import read_cloud
+    from ocmg_o3d.eval.scans import facing
+    from ocmg_o3d.viewpoint import read_viewpoint
+
+    def angles(x, y):
+        return np.degrees(np.arccos(np.clip(np.abs(np.einsum("ij,ij->i", x, y)), 0.0, 1.0)))
+
+    rule = initializer._one_view
+    out = []
+    print("real frame, moved | one view | rule vs sensor: median / 99.9 % / max deg, points > 0.01 deg | "
+          "no rule vs sensor: median / RMS deg | facing % sensor / rule / no rule | seconds sensor / rule / no rule")
+    for f in sorted(Path(folder).glob("*.pcd")):
+        vp = read_viewpoint(f, default_is_sensor=True)
+        p = read_cloud(f, invalid="drop").point.positions.numpy().astype(np.float64)
+        if len(p) > n_points:
+            p = p[np.sort(np.random.default_rng(seed).choice(len(p), n_points, replace=False))]
+        p = p + np.asarray(shift)
+        sensor = np.asarray(vp, dtype=np.float64) + np.asarray(shift)
+        row = {"file": f.name, "n_points": len(p), **_verdict(p, seed)}
+        got = {}
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")
+            for name, kw in (("sensor", {"viewpoint": sensor}), ("rule", {}), ("no_rule", {})):
+                t0 = time.perf_counter()
+                try:
+                    if name == "no_rule":
+                        initializer._one_view = lambda *args, **k: (False, rule(*args, **k)[1])
+                    got[name] = oc.refine_normals_array(p, seed=seed, return_confidence=False, **kw)
+                finally:
+                    initializer._one_view = rule
+                row[f"seconds_{name}"] = time.perf_counter() - t0
+        d, e = angles(got["rule"], got["sensor"]), angles(got["no_rule"], got["sensor"])
+        sens = np.broadcast_to(sensor, p.shape)
+        row.update(rule_median=float(np.median(d)), rule_p999=float(np.percentile(d, 99.9)), rule_max=float(d.max()),
+                   rule_over_001=int((d > 0.01).sum()), no_rule_median=float(np.median(e)),
+                   no_rule_rms=float(np.sqrt((e ** 2).mean())),
+                   **{f"facing_{k}": facing(v, p, sens) for k, v in got.items()})
+        print(f"{f.name} | {row.get('one_view')} | {row['rule_median']:.2g} / {row['rule_p999']:.2f} / "
+              f"{row['rule_max']:.1f}, {row['rule_over_001']} | {row['no_rule_median']:.2f} / {row['no_rule_rms']:.2f} | "
+              f"{row['facing_sensor']:.2f} / {row['facing_rule']:.2f} / {row['facing_no_rule']:.2f} | "
+              f"{row['seconds_sensor']:.1f} / {row['seconds_rule']:.1f} / {row['seconds_no_rule']:.1f}", flush=True)
+        out.append(row)
+    return out
+
+
 def main(argv=None) -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--shapes", default="test", help="meshes whose virtual scans are judged ('' for none)")
@@ -75,6 +134,8 @@ def main(argv=None) -> None:
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--out", default=None, help="JSON file for the rows")
     ap.add_argument("--open-sheet", action="store_true", help="also refine the slab's top face with and without")
+    ap.add_argument("--real", default=None, help="folder of real frames (PCD with VIEWPOINT), moved by --shift")
+    ap.add_argument("--shift", default="100,-50,20", help="metres, x,y,z")
     a = ap.parse_args(argv)
 
     from tqdm import tqdm
@@ -100,9 +161,10 @@ def main(argv=None) -> None:
         print(f"{cloud}: {len(sel)} clouds, {sum(bool(r['guess_points']) for r in sel)} with guessed signs, "
               f"{sum(bool(r.get('one_view')) for r in sel)} taken as one view")
     sheet = _open_sheet(a.seed) if a.open_sheet else []
+    real = _real(a.real, [float(x) for x in a.shift.split(",")], a.seed) if a.real else []
     if a.out:
         with open(a.out, "w") as f:
-            json.dump({"verdicts": rows, "open_sheet": sheet}, f, indent=1)
+            json.dump({"verdicts": rows, "open_sheet": sheet, "real": real}, f, indent=1)
         print("wrote", a.out)
 
 
