@@ -609,7 +609,8 @@ class _Oriented:
     ``None`` when none ran: ``normals * across`` has the sides of each wall agreeing again, as the MST left
     them (the network was trained on such signs; the refiner gives them back after). ``closed``: points on
     components taken to enclose a volume (outward is their sign; isolated points are not); ``None`` where a
-    sensor decided every sign.
+    sensor decided every sign. ``view``: where the global sign is a guess, :func:`_one_view`'s ``(ok, stats)``
+    (whether one sensor could have seen those points), else ``None``.
     """
 
     normals: np.ndarray
@@ -908,7 +909,11 @@ def _occluded_share(points: np.ndarray, origin: np.ndarray, nn: float) -> float:
     cell = 2.0 * max(nn, 1e-12) / float(np.quantile(z, 0.05))  # the nearest points' spacing: they cover their cells
     ij = np.floor(np.stack([d @ e1 / z, d @ e2 / z], axis=1) / cell).astype(np.int64)
     ij -= ij.min(axis=0)
-    _, key = np.unique(ij[:, 0] * (int(ij[:, 1].max()) + 1) + ij[:, 1], return_inverse=True)  # cells, one key each
+    width = int(ij[:, 1].max()) + 1
+    if (int(ij[:, 0].max()) + 1) * width < 2 ** 62:  # one integer key per cell (faster), where it cannot overflow
+        _, key = np.unique(ij[:, 0] * width + ij[:, 1], return_inverse=True)
+    else:  # points seen almost edge-on spread the image too wide for one key
+        _, key = np.unique(ij, axis=0, return_inverse=True)
     r = np.linalg.norm(d, axis=1)
     nearest = np.full(key.max() + 1, np.inf)
     np.minimum.at(nearest, key.reshape(-1), r)
@@ -948,14 +953,13 @@ def _one_view(points: np.ndarray, normals: np.ndarray, area: np.ndarray, regions
     lo, hi = points.min(axis=0), points.max(axis=0)
     diag = float(np.linalg.norm(hi - lo)) or 1.0
     mid = (lo + hi) / 2.0
-    _, rid = np.unique(reg, return_inverse=True)
-    sign = np.ones(rid.max() + 1)
+    sign = np.ones(int(regions.max()) + 1)  # per region (labels with gaps: the unused ones stay +1)
     m = len(p)
     cost = np.concatenate([np.zeros(3), w])
     bounds = [(float(x - MAX_DISTANCE * diag), float(x + MAX_DISTANCE * diag)) for x in mid] + [(0, None)] * m
     far = mid
     for _ in range(3):
-        sn = nrm * sign[rid][:, None]
+        sn = nrm * sign[reg][:, None]
         # -s n . c - slack <= -margin - s n . p
         a = sp_hstack([csr_matrix(-sn), -identity(m, format="csr")], format="csr")
         b = -_VIEW_MARGIN * diag - np.einsum("ij,ij->i", sn, p)
@@ -964,36 +968,28 @@ def _one_view(points: np.ndarray, normals: np.ndarray, area: np.ndarray, regions
             break
         far = res.x[:3]
         f = np.sign(np.einsum("ij,ij->i", nrm, far - p))
-        new = np.sign(np.bincount(rid, weights=w * f, minlength=len(sign)))
+        new = np.sign(np.bincount(reg, weights=w * f, minlength=len(sign)))
         new[new == 0] = 1.0
         if np.array_equal(new, sign):
             break
         sign = new
     wa = area / area.sum()
-    _, rall = np.unique(regions, return_inverse=True)
-    ws = np.bincount(rall, weights=wa)
-    mean_n = (nrm * (sign[rid] * w)[:, None]).sum(axis=0)
+    ws = np.bincount(regions, weights=wa)
+    mean_n = (nrm * (sign[reg] * w)[:, None]).sum(axis=0)
+    dirs = [d / length for d in (far - mid, mean_n) if (length := float(np.linalg.norm(d))) > 1e-12]
     best = {"one_sided": 0.0, "occluded": 1.0, "sensor": far}
-    for d in (far - mid, mean_n):
-        length = float(np.linalg.norm(d))
-        if length <= 1e-12:
+    for c in (mid + d * (t * diag) for d in dirs for t in _VIEW_DISTANCES):
+        fa = (np.einsum("ij,ij->i", normals, c - points) > 0).astype(np.float64)
+        fs = np.bincount(regions, weights=wa * fa, minlength=len(ws))
+        one_sided = float(np.maximum(fs, ws - fs).sum())
+        if one_sided < _VIEW_ONE_SIDED:
             continue
-        for t in _VIEW_DISTANCES:
-            c = mid + d * (t * diag / length)
-            fa = (np.einsum("ij,ij->i", normals, c - points) > 0).astype(np.float64)
-            fs = np.bincount(rall, weights=wa * fa, minlength=len(ws))
-            one_sided = float(np.maximum(fs, ws - fs).sum())
-            if one_sided < _VIEW_ONE_SIDED:
-                continue
-            occluded = _occluded_share(points, c, nn)
-            if occluded < best["occluded"]:
-                best = {"one_sided": one_sided, "occluded": occluded, "sensor": c}
-            if occluded < _OCCLUDED_MAX:
-                break
-        if best["occluded"] < _OCCLUDED_MAX:
+        occluded = _occluded_share(points, c, nn)
+        if occluded < best["occluded"]:
+            best = {"one_sided": one_sided, "occluded": occluded, "sensor": c}
+        if occluded < _OCCLUDED_MAX:
             break
-    ok = best["one_sided"] >= _VIEW_ONE_SIDED and best["occluded"] < _OCCLUDED_MAX
-    return ok, best
+    return best["occluded"] < _OCCLUDED_MAX, best
 
 
 def closed_points(pts: np.ndarray, *, seed: int = 0, origin_rule: bool = True,

@@ -440,7 +440,7 @@ def _refine_cloud(pts, init, net, mode, batch_size, seed, flip_margin, progress,
 
         # points a sensor saw (a viewpoint, or the origin rule) take the selector trained with scans, if any
         sensed = None if rays is None else rays.any(axis=1)
-        if one_view and guess.any() and not parts:
+        if one_view and not parts:  # (one_view implies guessed points)
             # ... and open points that one sensor could have seen, wherever it was (a depth frame whose sensor is
             # not known; not a thin slab's two sheets): the scan selector is better on them than the first
             # selector and the network (BENCHMARKS.md section 4y)

@@ -23,8 +23,22 @@ Example (the rows of section 4y; about 30 min on 2 cores, most of it the 138 pro
 from __future__ import annotations
 
 import argparse
+import contextlib
 import json
 import warnings
+
+
+@contextlib.contextmanager
+def _rule_off():
+    """The one-view test made to answer no (its numbers still computed): the shipped path before section 4y."""
+    from ocmg_o3d import initializer
+
+    rule = initializer._one_view
+    initializer._one_view = lambda *args, **kw: (False, rule(*args, **kw)[1])
+    try:
+        yield
+    finally:
+        initializer._one_view = rule
 
 
 def _verdict(points, seed: int) -> dict:
@@ -44,14 +58,12 @@ def _open_sheet(seed: int) -> list[dict]:
     import numpy as np
 
     import ocmg_o3d as oc
-    from ocmg_o3d import initializer
     from ocmg_o3d.eval.protocol import list_shapes, make_variants
 
     def rmse(m, n):
         e = np.degrees(np.arccos(np.clip(np.abs(np.einsum("ij,ij->i", m, n)), 0.0, 1.0)))
         return float(np.sqrt((e ** 2).mean()))
 
-    rule = initializer._one_view
     out = []
     print("open sheet (the slab's top face) | points | one view | unoriented RMSE with the rule | without")
     for var in make_variants(list_shapes("test", names=["pcpnet_sheet_analytic"])[0]):
@@ -61,11 +73,8 @@ def _open_sheet(seed: int) -> list[dict]:
         with warnings.catch_warnings():
             warnings.simplefilter("ignore")
             row["with_rule"] = rmse(oc.refine_normals_array(p, seed=seed)[0], n)
-            try:
-                initializer._one_view = lambda *args, **kw: (False, rule(*args, **kw)[1])
+            with _rule_off():
                 row["without_rule"] = rmse(oc.refine_normals_array(p, seed=seed)[0], n)
-            finally:
-                initializer._one_view = rule
         print(f"{var.variant} | {row['n_points']} | {row.get('one_view')} | {row['with_rule']:.2f} | "
               f"{row['without_rule']:.2f}", flush=True)
         out.append(row)
@@ -79,7 +88,6 @@ def _real(folder: str, shift: list, seed: int, n_points: int = 100_000) -> list[
     import numpy as np
 
     import ocmg_o3d as oc
-    from ocmg_o3d import initializer
     from ocmg_o3d.cloud_io import read_cloud
     from ocmg_o3d.eval.scans import facing
     from ocmg_o3d.viewpoint import read_viewpoint
@@ -87,7 +95,6 @@ def _real(folder: str, shift: list, seed: int, n_points: int = 100_000) -> list[
     def angles(x, y):
         return np.degrees(np.arccos(np.clip(np.abs(np.einsum("ij,ij->i", x, y)), 0.0, 1.0)))
 
-    rule = initializer._one_view
     out = []
     print("real frame, moved | one view | rule vs sensor: median / 99.9 % / max deg, points > 0.01 deg | "
           "no rule vs sensor: median / RMS deg | facing % sensor / rule / no rule | seconds sensor / rule / no rule")
@@ -104,12 +111,8 @@ def _real(folder: str, shift: list, seed: int, n_points: int = 100_000) -> list[
             warnings.simplefilter("ignore")
             for name, kw in (("sensor", {"viewpoint": sensor}), ("rule", {}), ("no_rule", {})):
                 t0 = time.perf_counter()
-                try:
-                    if name == "no_rule":
-                        initializer._one_view = lambda *args, **k: (False, rule(*args, **k)[1])
+                with _rule_off() if name == "no_rule" else contextlib.nullcontext():
                     got[name] = oc.refine_normals_array(p, seed=seed, return_confidence=False, **kw)
-                finally:
-                    initializer._one_view = rule
                 row[f"seconds_{name}"] = time.perf_counter() - t0
         d, e = angles(got["rule"], got["sensor"]), angles(got["no_rule"], got["sensor"])
         sens = np.broadcast_to(sensor, p.shape)
