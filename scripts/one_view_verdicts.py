@@ -54,7 +54,7 @@ def _verdict(points, seed: int) -> dict:
     return row
 
 
-def _open_sheet(seed: int) -> list[dict]:
+def _open_sheet(seed: int, model=None) -> list[dict]:
     import numpy as np
 
     import ocmg_o3d as oc
@@ -72,16 +72,16 @@ def _open_sheet(seed: int) -> list[dict]:
         row = {"variant": var.variant, "n_points": int(top.sum()), **_verdict(p, seed)}
         with warnings.catch_warnings():
             warnings.simplefilter("ignore")
-            row["with_rule"] = rmse(oc.refine_normals_array(p, seed=seed)[0], n)
+            row["with_rule"] = rmse(oc.refine_normals_array(p, seed=seed, model=model)[0], n)
             with _rule_off():
-                row["without_rule"] = rmse(oc.refine_normals_array(p, seed=seed)[0], n)
+                row["without_rule"] = rmse(oc.refine_normals_array(p, seed=seed, model=model)[0], n)
         print(f"{var.variant} | {row['n_points']} | {row.get('one_view')} | {row['with_rule']:.2f} | "
               f"{row['without_rule']:.2f}", flush=True)
         out.append(row)
     return out
 
 
-def _real(folder: str, shift: list, seed: int, n_points: int = 100_000) -> list[dict]:
+def _real(folder: str, shift: list, seed: int, n_points: int = 100_000, model=None) -> list[dict]:
     import time
     from pathlib import Path
 
@@ -112,7 +112,7 @@ def _real(folder: str, shift: list, seed: int, n_points: int = 100_000) -> list[
             for name, kw in (("sensor", {"viewpoint": sensor}), ("rule", {}), ("no_rule", {})):
                 t0 = time.perf_counter()
                 with _rule_off() if name == "no_rule" else contextlib.nullcontext():
-                    got[name] = oc.refine_normals_array(p, seed=seed, return_confidence=False, **kw)
+                    got[name] = oc.refine_normals_array(p, seed=seed, return_confidence=False, model=model, **kw)
                 row[f"seconds_{name}"] = time.perf_counter() - t0
         d, e = angles(got["rule"], got["sensor"]), angles(got["no_rule"], got["sensor"])
         sens = np.broadcast_to(sensor, p.shape)
@@ -139,6 +139,7 @@ def main(argv=None) -> None:
     ap.add_argument("--open-sheet", action="store_true", help="also refine the slab's top face with and without")
     ap.add_argument("--real", default=None, help="folder of real frames (PCD with VIEWPOINT), moved by --shift")
     ap.add_argument("--shift", default="100,-50,20", help="metres, x,y,z")
+    ap.add_argument("--model", default=None, help="weights file for the refinements (default: the shipped one)")
     a = ap.parse_args(argv)
 
     from tqdm import tqdm
@@ -163,8 +164,8 @@ def main(argv=None) -> None:
         sel = [r for r in rows if r["cloud"] == cloud]
         print(f"{cloud}: {len(sel)} clouds, {sum(bool(r['guess_points']) for r in sel)} with guessed signs, "
               f"{sum(bool(r.get('one_view')) for r in sel)} taken as one view")
-    sheet = _open_sheet(a.seed) if a.open_sheet else []
-    real = _real(a.real, [float(x) for x in a.shift.split(",")], a.seed) if a.real else []
+    sheet = _open_sheet(a.seed, a.model) if a.open_sheet else []
+    real = _real(a.real, [float(x) for x in a.shift.split(",")], a.seed, model=a.model) if a.real else []
     if a.out:
         with open(a.out, "w") as f:
             json.dump({"verdicts": rows, "open_sheet": sheet, "real": real}, f, indent=1)
