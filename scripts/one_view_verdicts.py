@@ -1,4 +1,4 @@
-"""BENCHMARKS.md section 4y (and 4z, with --model): which open clouds without a sensor the initialiser takes as one view.
+"""BENCHMARKS.md section 4y (and 4z): which open clouds without a sensor the initialiser takes as one view.
 
 For each mesh of ``--shapes``, the virtual single view and merged scan of ``ocmg-o3d bench-scans`` (no viewpoint,
 the mesh's frame, at most ``--max-points`` points), and for each shape of ``--protocol`` its six protocol clouds,
