@@ -48,6 +48,13 @@ def _row(conf: np.ndarray, wrong: np.ndarray, thresholds) -> dict:
                                else float("nan")] for t in thresholds}}
 
 
+def _line(label: str, row: dict) -> str:
+    """One table line of :func:`_row`'s numbers."""
+    below = " | ".join(f"{100 * share:.1f} ({count})" for count, share in row["below"].values())
+    return (f"{label} | {100 * row['wrong_share']:.2f} | {row['conf_wrong']:.2f} / {row['conf_right']:.2f} | "
+            f"{row['auroc']:.3f} | {below}")
+
+
 def main(argv=None) -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--shapes", default="test")
@@ -93,15 +100,10 @@ def main(argv=None) -> None:
             rows.append(row)
             pooled[0].append(c[q])
             pooled[1].append(wrong)
-            print(f"{s.shape} {s.variant} | {100 * row['wrong_share']:.2f} | {row['conf_wrong']:.2f} / "
-                  f"{row['conf_right']:.2f} | {row['auroc']:.3f} | "
-                  + " | ".join(f"{100 * row['below'][str(t)][1]:.1f} ({row['below'][str(t)][0]})" for t in thresholds),
-                  flush=True)
+            print(_line(f"{s.shape} {s.variant}", row), flush=True)
     if rows:
         allr = _row(np.concatenate(pooled[0]), np.concatenate(pooled[1]), thresholds)
-        print(f"pooled ({len(rows)} clouds) | {100 * allr['wrong_share']:.2f} | {allr['conf_wrong']:.2f} / "
-              f"{allr['conf_right']:.2f} | {allr['auroc']:.3f} | "
-              + " | ".join(f"{100 * allr['below'][str(t)][1]:.1f} ({allr['below'][str(t)][0]})" for t in thresholds))
+        print(_line(f"pooled ({len(rows)} clouds)", allr))
         if applied:
             allr["auroc_applied"] = _auroc(1.0 - np.concatenate(applied), np.concatenate(pooled[1]))
             print(f"pooled AUROC applied {allr['auroc_applied']:.3f}")

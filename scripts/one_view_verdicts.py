@@ -55,14 +55,9 @@ def _verdict(points, seed: int) -> dict:
 
 
 def _open_sheet(seed: int, model=None) -> list[dict]:
-    import numpy as np
-
     import ocmg_o3d as oc
+    from ocmg_o3d.eval.metrics import angle_errors, rmse
     from ocmg_o3d.eval.protocol import list_shapes, make_variants
-
-    def rmse(m, n):
-        e = np.degrees(np.arccos(np.clip(np.abs(np.einsum("ij,ij->i", m, n)), 0.0, 1.0)))
-        return float(np.sqrt((e ** 2).mean()))
 
     out = []
     print("open sheet (the slab's top face) | points | one view | unoriented RMSE with the rule | without")
@@ -70,11 +65,11 @@ def _open_sheet(seed: int, model=None) -> list[dict]:
         top = var.normals[:, 2] > 0.9  # the slab's top face: one open sheet, sampled like the protocol's clouds
         p, n = var.points[top], var.normals[top]
         row = {"variant": var.variant, "n_points": int(top.sum()), **_verdict(p, seed)}
-        with warnings.catch_warnings():
-            warnings.simplefilter("ignore")
-            row["with_rule"] = rmse(oc.refine_normals_array(p, seed=seed, model=model)[0], n)
-            with _rule_off():
-                row["without_rule"] = rmse(oc.refine_normals_array(p, seed=seed, model=model)[0], n)
+        for key, rule in (("with_rule", contextlib.nullcontext()), ("without_rule", _rule_off())):
+            with warnings.catch_warnings(), rule:
+                warnings.simplefilter("ignore")
+                got = oc.refine_normals_array(p, seed=seed, model=model)[0]
+            row[key] = rmse(angle_errors(got, n, oriented=False))
         print(f"{var.variant} | {row['n_points']} | {row.get('one_view')} | {row['with_rule']:.2f} | "
               f"{row['without_rule']:.2f}", flush=True)
         out.append(row)
@@ -89,11 +84,9 @@ def _real(folder: str, shift: list, seed: int, n_points: int = 100_000, model=No
 
     import ocmg_o3d as oc
     from ocmg_o3d.cloud_io import read_cloud
+    from ocmg_o3d.eval.metrics import angle_errors
     from ocmg_o3d.eval.scans import facing
     from ocmg_o3d.viewpoint import read_viewpoint
-
-    def angles(x, y):
-        return np.degrees(np.arccos(np.clip(np.abs(np.einsum("ij,ij->i", x, y)), 0.0, 1.0)))
 
     out = []
     print("real frame, moved | one view | rule vs sensor: median / 99.9 % / max deg, points > 0.01 deg | "
@@ -114,7 +107,7 @@ def _real(folder: str, shift: list, seed: int, n_points: int = 100_000, model=No
                 with _rule_off() if name == "no_rule" else contextlib.nullcontext():
                     got[name] = oc.refine_normals_array(p, seed=seed, return_confidence=False, model=model, **kw)
                 row[f"seconds_{name}"] = time.perf_counter() - t0
-        d, e = angles(got["rule"], got["sensor"]), angles(got["no_rule"], got["sensor"])
+        d, e = (angle_errors(got[k], got["sensor"], oriented=False) for k in ("rule", "no_rule"))
         sens = np.broadcast_to(sensor, p.shape)
         row.update(rule_median=float(np.median(d)), rule_p999=float(np.percentile(d, 99.9)), rule_max=float(d.max()),
                    rule_over_001=int((d > 0.01).sum()), no_rule_median=float(np.median(e)),
