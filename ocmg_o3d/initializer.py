@@ -121,6 +121,10 @@ _VIEW_MARGIN = 0.05
 _VIEW_SECONDS = 10.0
 _VIEW_ONE_SIDED = 0.9
 _VIEW_DISTANCES = (1.0, 2.0, 4.0, 8.0)
+#: in one view, a normal turned more than this many degrees past grazing away from the place found (against the
+#: view's side) is reversed (:func:`toward_view`; BENCHMARKS.md section 4za: on the 23 sensorless views of the
+#: test meshes 719 -> 245 wrongly signed points; the band was chosen there, 15 deg turned 7x as many right ones)
+_VIEW_TURN_DEG = 20.0
 #: the origin's one-sided check takes neighbours as one sign-consistent region when their oriented normals are
 #: less than 120 deg apart (:func:`_sign_regions`)
 _SIDE_MIN_DOT = -0.5
@@ -471,7 +475,10 @@ def estimate_initial_normals(points, *, viewpoint=None, k: int | None = None, k_
         components point outward; open surfaces face the origin when it
         passes as their sensor (:func:`ocmg_o3d.viewpoint.origin_is_sensor`),
         otherwise their global sign is a guess and an
-        :class:`~ocmg_o3d.OrientationWarning` says so.
+        :class:`~ocmg_o3d.OrientationWarning` says so; where such surfaces
+        are one view of a sensor, wherever it was (:func:`_one_view`), their
+        signs agree with the place found, up to that guess
+        (:func:`toward_view`).
     k : int, optional
         PCA neighbourhood size. Default: chosen from the data
         (:func:`noise_statistic`, :func:`choose_k`).
@@ -610,7 +617,9 @@ class _Oriented:
     them (the network was trained on such signs; the refiner gives them back after). ``closed``: points on
     components taken to enclose a volume (outward is their sign; isolated points are not); ``None`` where a
     sensor decided every sign. ``view``: where the global sign is a guess, :func:`_one_view`'s ``(ok, stats)``
-    (whether one sensor could have seen those points), else ``None``.
+    (whether one sensor could have seen those points), else ``None``; where ``ok``, ``stats`` also has
+    ``place`` (3,), the place found in the input's frame, ``side`` (+1: the guessed points face it, -1: away)
+    and ``turned``, how many signs :func:`toward_view` reversed to agree with it.
     """
 
     normals: np.ndarray
@@ -847,6 +856,11 @@ def _initial_normals(pts: np.ndarray, *, k: int | None = None, k_mst: int | None
         orientation = "guess"
         view = _one_view(uq[open_pts], seen[open_pts], area[open_pts], regions[open_pts],
                          float(np.median(dist[open_pts, 1])), seed=seed)
+        if view[0]:
+            # one view: the place that sees the points one layer stands in for their sensor, up to the global sign
+            side = view_side(normals[open_pts], uq[open_pts], area[open_pts], view[1]["sensor"])
+            normals[open_pts], turned = toward_view(normals[open_pts], uq[open_pts], view[1]["sensor"], side)
+            view[1].update(place=view[1]["sensor"] * scale + centre, side=side, turned=turned)
         warnings.warn(
             f"{int(guess[inverse].sum())} of {len(pts)} points lie on open surfaces (scans, scenes) and no "
             f"viewpoint was given; the origin does not pass as their sensor (seen away from grazing "
@@ -990,6 +1004,41 @@ def _one_view(points: np.ndarray, normals: np.ndarray, area: np.ndarray, regions
         if occluded < _OCCLUDED_MAX:
             break
     return best["occluded"] < _OCCLUDED_MAX, best
+
+
+def _cos_to(normals: np.ndarray, points: np.ndarray, place: np.ndarray) -> np.ndarray:
+    """Cosine between each of ``normals`` (N, 3) and the direction from its point to ``place`` (3,)."""
+    d = place - points
+    return np.einsum("ij,ij->i", normals, d) / np.maximum(np.linalg.norm(d, axis=1), np.finfo(float).tiny)
+
+
+def view_side(normals: np.ndarray, points: np.ndarray, area: np.ndarray, place: np.ndarray) -> float:
+    """The side of one view's oriented ``normals`` (N, 3) as seen from ``place`` (3,) (:func:`_one_view`'s):
+    ``+1.0`` when most of their area (``area`` (N,)) faces it, ``-1.0`` when most faces away."""
+    return 1.0 if float(np.sum(area * np.sign(_cos_to(normals, points, place)))) >= 0 else -1.0
+
+
+def toward_view(normals: np.ndarray, points: np.ndarray, place: np.ndarray, side: float) -> tuple:
+    """One view's ``normals`` (N, 3) with the signs that disagree with ``place`` (3,) reversed, its global sign
+    (``side``, :func:`view_side`) kept.
+
+    A sensor saw every point of a view from the side its normal faces, and the place that sees the points one
+    layer (:func:`_one_view`) stands in for it, up to the global sign (a guess, kept): a normal turned more than
+    :data:`_VIEW_TURN_DEG` past grazing against ``side`` as seen from there is reversed. The place is on the
+    sensor's side of the view, not at the sensor, so normals within that band of grazing keep their signs.
+
+    Returns ``(normals, turned)``: a new array and how many rows were reversed.
+    """
+    turn = side * _cos_to(normals, points, place) < -np.sin(np.radians(_VIEW_TURN_DEG))
+    return normals * np.where(turn, -1.0, 1.0)[:, None], int(turn.sum())
+
+
+def view_confidence(normals: np.ndarray, points: np.ndarray, place: np.ndarray, side: float,
+                    grazing_deg: float) -> np.ndarray:
+    """How sure the signs of one view's ``normals`` (N, 3) are locally, from the place that stands in for its
+    sensor (:func:`toward_view`): 1 from ``grazing_deg`` away from grazing on the view's side, falling
+    linearly to 0 at grazing, 0 past it. ``(N,) float64``; the global sign's doubt is the caller's."""
+    return np.clip(side * _cos_to(normals, points, place) / np.sin(np.radians(grazing_deg)), 0.0, 1.0)
 
 
 def closed_points(pts: np.ndarray, *, seed: int = 0, origin_rule: bool = True,

@@ -271,7 +271,13 @@ def refine_normals_array(points, *, viewpoint=None, init=None, model=None, mode:
         vote, ``|sum(w c s)| / sum(w)`` over the patches containing the point,
         with ``c = |sigmoid(phi+) - sigmoid(phi-)|`` (how decisively the sign
         heads chose) and ``s`` their sign decision: 1 when all patches agree
-        decisively, near 0 when they disagree or hesitate.
+        decisively, near 0 when they disagree or hesitate. Where a sensor
+        decided the sign: how far from grazing the normal is seen from it (0
+        at grazing, 1 from 10 deg away). Where the global sign is a guess (open
+        surfaces, no sensor): at most 0.5; on one view of a sensor (the place
+        that sees it one layer standing in for the sensor, up to the global
+        sign) 0.5 times how far from grazing the normal is seen from there, and
+        then the network does not run for it.
     """
     _check_options(mode=mode, batch_size=batch_size, flip_margin=flip_margin, max_tile_points=max_tile_points,
                    precision=precision, seed=seed)
@@ -396,7 +402,7 @@ def _refine_cloud(pts, init, net, mode, batch_size, seed, flip_margin, progress,
     import torch
     from tqdm import tqdm
 
-    from .initializer import _initial_normals, fill_isolated, isolated_points
+    from .initializer import _initial_normals, fill_isolated, isolated_points, toward_view
     from .net.patches import build_batch, patch_dilation, prepared_cloud, with_dilation
 
     iso = isolated_points(pts)
@@ -413,7 +419,7 @@ def _refine_cloud(pts, init, net, mode, batch_size, seed, flip_margin, progress,
         if res[-1] is not None:
             res[-1][iso] = 0.0
         return res
-    guess = across = None
+    guess = across = view = None
     one_view = False  # open points without a sensor that one sensor could have seen (a depth frame, sensor unknown)
     check = False  # the Poisson check of the refined signs (noisy closed clouds, built-in initialiser)
     if init is None:
@@ -423,6 +429,8 @@ def _refine_cloud(pts, init, net, mode, batch_size, seed, flip_margin, progress,
                                     poisson_signs=poisson_signs, closed_hint=closed_hint)
         init, rays, guess, across = oriented.normals, oriented.rays, oriented.guess, oriented.across
         one_view = oriented.view is not None and oriented.view[0]
+        if one_view and not parts:  # the place found stands in for the view's sensor, up to the global sign
+            view = (oriented.view[1]["place"], oriented.view[1]["side"])
         if across is not None:
             # the selector and the network see the sides of thin walls agreeing, as the MST left them and as in
             # training (on the clean narrow gap of BENCHMARKS.md section 4r, unoriented 6.41 with the walls'
@@ -449,10 +457,17 @@ def _refine_cloud(pts, init, net, mode, batch_size, seed, flip_margin, progress,
         if len(pts) >= (MIN_SCAN_POINTS if scan_final and sensed.all() else MIN_POINTS):
             cloud.init = init = select_scales(cloud.points, init, net.scale_selector, seed=seed, tree=cloud.tree,
                                               scan_selector=getattr(net, "scan_scale_selector", None), sensed=sensed)
+            if view is not None:
+                # the selector's directions are truer than the initialiser's: its signs checked against the place
+                # again (BENCHMARKS.md section 4za)
+                init[guess] = toward_view(init[guess], pts[guess], *view)[0]
             if scan_final and not parts:
-                # nothing left for the network (every sign from a sensor; or a guess, the confidence not asked for)
-                if sensed.all() and (not confidence or (rays is not None and rays.any(axis=1).all())):
-                    return _apply_sensor(init.copy(), np.zeros(len(pts)) if confidence else None, rays, guess)
+                # nothing left for the network: every sign from a sensor, or a guess whose confidence is not asked
+                # for or comes from the view's place
+                if sensed.all() and (not confidence or view is not None or
+                                     (rays is not None and rays.any(axis=1).all())):
+                    return _apply_sensor(init.copy(), np.zeros(len(pts)) if confidence else None, rays, guess,
+                                         points=pts, view=view)
                 final = sensed
     if cfg.patch_span:
         cloud = with_dilation(cloud, patch_dilation(cloud.points, cfg.n_patch, cfg.patch_span, seed=seed))
@@ -577,7 +592,7 @@ def _refine_cloud(pts, init, net, mode, batch_size, seed, flip_margin, progress,
         if conf is not None:  # a sign the surface reversed is as sure as the less sure of the two
             rev = signs < 0
             conf[rev] = np.minimum(conf[rev], np.abs(votes[rev]))
-    return _apply_sensor(normals, conf, rays, guess)
+    return _apply_sensor(normals, conf, rays, guess, points=pts, view=view)
 
 
 #: a cloud (or tile) of fewer than this many patches' worth of points (``MIN_PATCHES * n_patch``, 384 for the
@@ -594,10 +609,12 @@ GUESS_CONFIDENCE = 0.5
 
 
 def _apply_sensor(normals: np.ndarray, conf: np.ndarray | None, rays: np.ndarray | None,
-                  guess: np.ndarray | None):
+                  guess: np.ndarray | None, *, points: np.ndarray | None = None, view: tuple | None = None):
     """Sensor rules on refined normals: faced points (non-zero ``rays``) face their sensor, their confidence
-    from how far from grazing they are; points whose global sign is a guess get confidence <= 0.5.
-    ``conf`` None (not computed) stays None."""
+    from how far from grazing they are; points whose global sign is a guess get confidence <= 0.5, and with
+    ``view`` (``(place, side)`` of one view, :func:`ocmg_o3d.initializer.toward_view`; ``points`` then the
+    cloud's) 0.5 times how far from grazing they are as seen from the place. ``conf`` None (not computed)
+    stays None."""
     if rays is not None:  # rows of zeros (no sensor decided that point) leave it as it is
         normals = face(normals, rays)
     if conf is None:
@@ -607,6 +624,11 @@ def _apply_sensor(normals: np.ndarray, conf: np.ndarray | None, rays: np.ndarray
         cos = np.abs(np.einsum("ij,ij->i", normals, rays))
         conf = np.where(faced, np.clip(cos / np.sin(np.radians(GRAZING_DEG)), 0.0, 1.0), conf)
     if guess is not None and guess.any():
+        if view is not None:
+            from .initializer import view_confidence
+
+            conf = conf.copy()
+            conf[guess] = GUESS_CONFIDENCE * view_confidence(normals[guess], points[guess], *view, GRAZING_DEG)
         conf = np.where(guess, np.minimum(conf, GUESS_CONFIDENCE), conf)
     return normals, conf
 

@@ -479,3 +479,74 @@ def test_a_view_without_its_sensor_gets_the_normals_it_would_get_with_it(views):
     gap = float(np.degrees(np.arccos(np.clip(np.abs(np.einsum("ij,ij->i", with_sensor, without)), 0, 1))).max())
     assert gap < 1e-5, f"unoriented normals {gap:.2e} deg apart with and without the sensor"
     assert conf.max() <= 0.5 and np.isfinite(conf).all(), conf.max()
+
+
+def test_one_view_signs_turned_toward_its_place_keep_the_global_sign():
+    """``toward_view``: in one view, a normal turned more than 20 deg past grazing away from the place that sees
+    it reverses; one within that band of grazing keeps its sign; the view's global sign (its side) is kept."""
+    from ocmg_o3d.initializer import _VIEW_TURN_DEG, toward_view, view_confidence, view_side
+
+    rng = np.random.default_rng(0)
+    p = np.c_[rng.uniform(-1, 1, (400, 2)), np.zeros(400)]
+    place = np.array([0.0, 0.0, 5.0])
+    d = (place - p) / np.linalg.norm(place - p, axis=1, keepdims=True)
+    n = d.copy()  # facing the place ...
+    far = np.arange(0, 400, 10)  # ... but for these, reversed (a local sign error) ...
+    n[far] *= -1
+    # ... and these, 10 deg past grazing against it: inside the band, kept
+    near = np.arange(5, 400, 50)
+    t = np.cross(d[near], [1.0, 0.0, 0.0])
+    t /= np.linalg.norm(t, axis=1, keepdims=True)
+    n[near] = np.cos(np.radians(100)) * d[near] + np.sin(np.radians(100)) * t
+    area = np.ones(400)
+    for flip in (1.0, -1.0):  # the same view with its global sign the other way
+        side = view_side(flip * n, p, area, place)
+        assert side == flip, f"side {side} for a view {'facing' if flip > 0 else 'turned away from'} its place"
+        out, turned = toward_view(flip * n, p, place, side)
+        assert turned == len(far), f"{turned} signs turned; {len(far)} were reversed past {_VIEW_TURN_DEG} deg"
+        cos = flip * np.einsum("ij,ij->i", out, d)
+        rest = np.setdiff1d(np.arange(400), near)
+        assert (cos[rest] > 0).all(), f"{int((cos[rest] <= 0).sum())} normals still against the view's side"
+        assert np.array_equal(out[near], flip * n[near]), "normals near grazing were turned"
+        conf = view_confidence(out, p, place, side, 10.0)
+        assert conf[near].max() == 0.0 and conf[rest].min() > 0.9, (conf[near].max(), conf[rest].min())
+
+
+def test_one_view_without_a_sensor_needs_no_network_for_its_confidence(views, monkeypatch):
+    """One view, sensor unknown, confidence asked for: it comes from the place that sees the view (at most
+    0.5, lowest at grazing), so the network does not run; the normals are those returned without it."""
+    from ocmg_o3d.net import patches
+
+    s = views["single"]
+    idx = np.sort(np.random.default_rng(0).choice(len(s.points), 8000, replace=False))
+    p = s.points[idx]
+    with pytest.warns(oc.OrientationWarning):
+        plain = oc.refine_normals_array(p, return_confidence=False)
+
+    def no_batches(*args, **kw):
+        raise AssertionError("the network ran on one view for its confidence")
+
+    monkeypatch.setattr(patches, "build_batch", no_batches)
+    with pytest.warns(oc.OrientationWarning):
+        normals, conf = oc.refine_normals_array(p)
+    assert np.array_equal(normals, plain), "the confidence changed the normals"
+    assert np.isfinite(conf).all() and conf.min() >= 0.0 and conf.max() <= 0.5, (conf.min(), conf.max())
+    # the truth faces the camera: grazing normals are the least sure
+    cos = np.abs(np.einsum("ij,ij->i", s.normals[idx], s.sensors[idx] - p)) / np.linalg.norm(s.sensors[idx] - p, axis=1)
+    grazing = cos < np.sin(np.radians(15))  # (rays more than 80 deg off the surface were dropped)
+    # (measured 0.41 against 0.48: most points are 0.5, the cap of a guessed sign)
+    assert conf[grazing].mean() < conf[~grazing].mean() - 0.05, (
+        f"grazing points' confidence {conf[grazing].mean():.3f}, the others' {conf[~grazing].mean():.3f}")
+
+
+def test_the_one_view_rule_acts_on_tiles(views):
+    """Tiles of a view without its sensor each pass as one view (a piece of a view is one): their unoriented
+    normals are those of the same tiles with the sensor given."""
+    s = views["single"]
+    idx = np.sort(np.random.default_rng(1).choice(len(s.points), 20000, replace=False))
+    p = s.points[idx]
+    with_sensor = oc.refine_normals_array(p, viewpoint=s.sensors[0], max_tile_points=10000, return_confidence=False)
+    with pytest.warns(oc.OrientationWarning):
+        without = oc.refine_normals_array(p, max_tile_points=10000, return_confidence=False)
+    gap = np.degrees(np.arccos(np.clip(np.abs(np.einsum("ij,ij->i", with_sensor, without)), 0, 1)))
+    assert np.percentile(gap, 99) < 1e-5, f"tiles' normals {np.percentile(gap, 99):.2e} deg apart (99th percentile)"
