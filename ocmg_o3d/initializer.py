@@ -125,6 +125,15 @@ _VIEW_DISTANCES = (1.0, 2.0, 4.0, 8.0)
 #: view's side) is reversed (:func:`toward_view`; BENCHMARKS.md section 4za: on the 23 sensorless views of the
 #: test meshes 719 -> 245 wrongly signed points; the band was chosen there, 15 deg turned 7x as many right ones)
 _VIEW_TURN_DEG = 20.0
+#: one view's global sign: the side whose image has fewer holes (_shadow_side), when fewer by more than the factor
+#: _SIDE_MARGIN (BENCHMARKS.md section 4zb: on the train split's 26 one-view scans any margin from 1.11 to 1.16 took
+#: all 26 right; 23 were right before, and 1.10 or less turned cube_minus_sphere wrong); images in cells of
+#: _HOLE_CELLS image spacings, at most _HOLE_MAX_CELLS; on at most _SIDE_ROWS points, places at _SIDE_DISTANCES
+_SIDE_MARGIN = 1.15
+_HOLE_CELLS = 3.0
+_HOLE_MAX_CELLS = 40_000_000
+_SIDE_ROWS = 50_000
+_SIDE_DISTANCES = (1.0, 1.5, 2.0, 3.0, 4.0, 8.0)
 #: the origin's one-sided check takes neighbours as one sign-consistent region when their oriented normals are
 #: less than 120 deg apart (:func:`_sign_regions`)
 _SIDE_MIN_DOT = -0.5
@@ -477,8 +486,9 @@ def estimate_initial_normals(points, *, viewpoint=None, k: int | None = None, k_
         otherwise their global sign is a guess and an
         :class:`~ocmg_o3d.OrientationWarning` says so; where such surfaces
         are one view of a sensor, wherever it was (:func:`_one_view`), their
-        signs agree with the place found, up to that guess
-        (:func:`toward_view`).
+        signs agree with the place found (:func:`toward_view`), and the
+        guess is the side whose image of them has fewer holes
+        (:func:`_shadow_side`: a sensor sees no shadows of its own).
     k : int, optional
         PCA neighbourhood size. Default: chosen from the data
         (:func:`noise_statistic`, :func:`choose_k`).
@@ -860,7 +870,13 @@ def _initial_normals(pts: np.ndarray, *, k: int | None = None, k_mst: int | None
             # one view: the place that sees the points one layer stands in for their sensor, up to the global sign
             side = view_side(normals[open_pts], uq[open_pts], area[open_pts], view[1]["sensor"])
             normals[open_pts], turned = toward_view(normals[open_pts], uq[open_pts], view[1]["sensor"], side)
-            view[1].update(place=view[1]["sensor"] * scale + centre, side=side, turned=turned)
+            # which side the sensor was on: the one whose image of the view has fewer holes (a sensor sees no
+            # shadows of its own; seen from the other side, the view's shadows are holes)
+            shadows = _shadow_side(uq[open_pts], normals[open_pts] * side, seed=seed)
+            if shadows["flip"]:
+                normals[open_pts] *= -1.0
+                side = -side
+            view[1].update(place=view[1]["sensor"] * scale + centre, side=side, turned=turned, **shadows)
         warnings.warn(
             f"{int(guess[inverse].sum())} of {len(pts)} points lie on open surfaces (scans, scenes) and no "
             f"viewpoint was given; the origin does not pass as their sensor (seen away from grazing "
@@ -1031,6 +1047,88 @@ def toward_view(normals: np.ndarray, points: np.ndarray, place: np.ndarray, side
     """
     turn = side * _cos_to(normals, points, place) < -np.sin(np.radians(_VIEW_TURN_DEG))
     return normals * np.where(turn, -1.0, 1.0)[:, None], int(turn.sum())
+
+
+def _image_holes(points: np.ndarray, place: np.ndarray) -> float:
+    """The share of holes in the image of ``points`` (N, 3) seen from ``place`` (3,): gnomonic, in cells
+    :data:`_HOLE_CELLS` times the points' median nearest-neighbour spacing in that image; a hole is an empty
+    cell with occupied cells on both sides along its row and along its column. Returns holes / (holes +
+    occupied cells); NaN when no point lies in front of ``place`` or the image would be too large."""
+    d = points - place
+    m = d.mean(axis=0)
+    m /= max(float(np.linalg.norm(m)), np.finfo(float).tiny)
+    z = d @ m
+    front = z > 1e-12 * float(np.abs(d).max())
+    if front.sum() < 3:
+        return float("nan")
+    d, z = d[front], z[front]
+    e1 = np.cross(m, [1.0, 0.0, 0.0] if abs(m[0]) < 0.9 else [0.0, 1.0, 0.0])
+    e1 /= np.linalg.norm(e1)
+    e2 = np.cross(m, e1)
+    uv = np.stack([d @ e1 / z, d @ e2 / z], axis=1)
+    nn = float(np.median(cKDTree(uv).query(uv, k=2)[0][:, 1]))
+    if not nn > 0:
+        return float("nan")
+    ij = np.floor(uv / (_HOLE_CELLS * nn)).astype(np.int64)
+    ij -= ij.min(axis=0)
+    h, w = (int(x) + 1 for x in ij.max(axis=0))
+    if h * w > _HOLE_MAX_CELLS:  # seen almost edge-on from there
+        return float("nan")
+    occ = np.zeros((h, w), dtype=bool)
+    occ[ij[:, 0], ij[:, 1]] = True
+
+    def between(a):  # cells strictly between the first and last occupied cell of their row
+        any_ = a.any(axis=1)
+        first = np.where(any_, a.argmax(axis=1), a.shape[1])
+        last = np.where(any_, a.shape[1] - 1 - a[:, ::-1].argmax(axis=1), -1)
+        cols = np.arange(a.shape[1])[None, :]
+        return (cols > first[:, None]) & (cols < last[:, None])
+
+    holes = between(occ) & between(occ.T).T & ~occ
+    return float(holes.sum()) / float(holes.sum() + occ.sum())
+
+
+def _shadow_side(points: np.ndarray, normals: np.ndarray, *, seed: int = 0) -> dict:
+    """Which side of one view its sensor was on, from the view's shadows.
+
+    A sensor sees no shadow of its own: from where it was, the image of what it saw has holes only where
+    nothing was in range; from the other side, each shadow an object cast on the surface behind it is a hole.
+    For ``normals`` (N, 3) as they are (each row signed one way: the view's current side) and reversed, a
+    place that sees them is looked for as in :func:`_one_view` (at most :data:`_SIDE_ROWS` of ``points``
+    (N, 3), drawn with ``seed``), then places at :data:`_SIDE_DISTANCES` diagonals along its direction and
+    along the signed normals' mean, from which at least :data:`_VIEW_ONE_SIDED` of the normals face them; the
+    side's score is the fewest holes among those places (:func:`_image_holes`). The view is turned when the
+    other side's score is lower by more than :data:`_SIDE_MARGIN` (BENCHMARKS.md section 4zb).
+
+    Returns ``{"flip": bool, "holes": score of the current side, "holes_other": of the other}``.
+    """
+    n = len(points)
+    rng = np.random.default_rng([seed, 11])
+    sub = np.sort(rng.choice(n, _SIDE_ROWS, replace=False)) if n > _SIDE_ROWS else np.arange(n)
+    p, nrm = points[sub], normals[sub]
+    lo, hi = p.min(axis=0), p.max(axis=0)
+    mid, diag = (lo + hi) / 2.0, float(np.linalg.norm(hi - lo)) or 1.0
+    nn = float(np.median(cKDTree(p).query(p, k=2)[0][:, 1]))
+    score = []
+    for sgn in (1.0, -1.0):
+        signed = nrm * sgn
+        _, st = _one_view(p, signed, np.ones(len(p)), np.zeros(len(p), dtype=np.int64), nn, seed=seed)
+        best = np.inf
+        for d in (st["sensor"] - mid, signed.mean(axis=0)):
+            length = float(np.linalg.norm(d))
+            if length < 1e-12:
+                continue
+            for t in _SIDE_DISTANCES:
+                c = mid + d / length * (t * diag)
+                if np.mean(np.einsum("ij,ij->i", signed, c - p) > 0) < _VIEW_ONE_SIDED:
+                    continue
+                h = _image_holes(p, c)
+                if h < best:  # (False for NaN)
+                    best = h
+        score.append(best)
+    here, other = score
+    return {"flip": bool(np.isfinite(other) and other * _SIDE_MARGIN < here), "holes": float(here),
+            "holes_other": float(other)}
 
 
 def view_confidence(normals: np.ndarray, points: np.ndarray, place: np.ndarray, side: float,

@@ -550,3 +550,32 @@ def test_the_one_view_rule_acts_on_tiles(views):
         without = oc.refine_normals_array(p, max_tile_points=10000, return_confidence=False)
     gap = np.degrees(np.arccos(np.clip(np.abs(np.einsum("ij,ij->i", with_sensor, without)), 0, 1)))
     assert np.percentile(gap, 99) < 1e-5, f"tiles' normals {np.percentile(gap, 99):.2e} deg apart (99th percentile)"
+
+
+def test_a_scene_without_its_sensor_takes_the_side_without_shadows(monkeypatch):
+    """A corner of a room with a ball in it, one depth frame registered far from its camera (no viewpoint, the
+    origin no sensor): "outward" is the wrong side of a concave scene; the ball's shadow on the walls is a
+    hole in the image from behind them and none from the camera's side, so the frame faces its camera."""
+    import open3d as o3d
+
+    from ocmg_o3d import initializer
+
+    def box(size, at):
+        m = o3d.geometry.TriangleMesh.create_box(*size)
+        return m.translate(at)
+
+    room = box((2, 2, 0.05), (-1, -1, -0.05)) + box((2, 0.05, 1.2), (-1, 1, 0)) + box((0.05, 2, 1.2), (-1.05, -1, 0))
+    room += o3d.geometry.TriangleMesh.create_sphere(0.3, 30).translate((0.1, 0.3, 0.3))
+    camera = np.array([0.5, -0.8, 0.5]) / np.linalg.norm([0.5, -0.8, 0.5])
+    s = scans.virtual_scan(np.asarray(room.vertices), np.asarray(room.triangles), camera, seed=0)
+    shift = np.array([100.0, -50.0, 20.0])
+    idx = np.sort(np.random.default_rng(0).choice(len(s.points), 20000, replace=False))
+    p, sensor = s.points[idx] + shift, np.broadcast_to(s.sensors[0] + shift, (len(idx), 3))
+    o = initializer._initial_normals(p, seed=0)
+    assert o.info.orientation == "guess" and o.view[0], f"the frame was not taken as one view: {o.view}"
+    facing = scans.facing(o.normals, p, sensor)
+    assert facing >= 99.0, f"{facing:.2f} % of the frame faces its camera (holes {o.view[1]['holes']:.3f}, " \
+                           f"the other side's {o.view[1]['holes_other']:.3f})"
+    monkeypatch.setattr(initializer, "_SIDE_MARGIN", np.inf)  # the rule off: the outward guess
+    off = scans.facing(initializer._initial_normals(p, seed=0).normals, p, sensor)
+    assert off <= 1.0, f"without the shadows' side {off:.2f} % faces the camera: the scene no longer tests the rule"
