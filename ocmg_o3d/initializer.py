@@ -920,24 +920,32 @@ def _own_frame(points: np.ndarray) -> np.ndarray:
     return (points - points.mean(axis=0)) / float(np.linalg.norm(np.ptp(points, axis=0)))
 
 
+def _gnomonic(points: np.ndarray, place: np.ndarray) -> tuple:
+    """The image of ``points`` (N, 3) seen from ``place`` (3,), looking along their mean direction from there:
+    ``(d, z, uv)`` of the points in front of it, their offsets from ``place`` (M, 3), depths along that
+    direction (M,) and gnomonic image coordinates (M, 2)."""
+    d = points - place
+    m = d.mean(axis=0)
+    m /= max(float(np.linalg.norm(m)), np.finfo(float).tiny)
+    z = d @ m
+    front = z > 1e-12 * float(np.abs(d).max())
+    d, z = d[front], z[front]
+    e1 = np.cross(m, [1.0, 0.0, 0.0] if abs(m[0]) < 0.9 else [0.0, 1.0, 0.0])
+    e1 /= np.linalg.norm(e1)
+    e2 = np.cross(m, e1)
+    return d, z, np.stack([d @ e1 / z, d @ e2 / z], axis=1)
+
+
 def _occluded_share(points: np.ndarray, origin: np.ndarray, nn: float) -> float:
     """The share of ``points`` hidden from ``origin`` behind others: in cells of the image seen from there
     (gnomonic, about two point spacings ``nn`` wide at the nearest points' distance), the points farther than
     :data:`_LAYER_DEPTH` of the points' bounding-box diagonal behind the nearest one. About half of a closed
     object seen from outside; about 0 for a surface that one camera saw (its points are one layer)."""
-    d = points - origin
-    m = d.mean(axis=0)
-    m /= np.linalg.norm(m)
-    z = d @ m
-    front = z > 1e-12 * float(np.abs(d).max())
-    if front.sum() < 2:
+    d, z, uv = _gnomonic(points, origin)
+    if len(z) < 2:
         return 1.0  # around or behind the origin: not a view from there
-    d, z = d[front], z[front]
-    e1 = np.cross(m, [1.0, 0.0, 0.0] if abs(m[0]) < 0.9 else [0.0, 1.0, 0.0])
-    e1 /= np.linalg.norm(e1)
-    e2 = np.cross(m, e1)
     cell = 2.0 * max(nn, 1e-12) / float(np.quantile(z, 0.05))  # the nearest points' spacing: they cover their cells
-    ij = np.floor(np.stack([d @ e1 / z, d @ e2 / z], axis=1) / cell).astype(np.int64)
+    ij = np.floor(uv / cell).astype(np.int64)
     ij -= ij.min(axis=0)
     width = int(ij[:, 1].max()) + 1
     if (int(ij[:, 0].max()) + 1) * width < 2 ** 62:  # one integer key per cell (faster), where it cannot overflow
@@ -1054,18 +1062,9 @@ def _image_holes(points: np.ndarray, place: np.ndarray) -> float:
     :data:`_HOLE_CELLS` times the points' median nearest-neighbour spacing in that image; a hole is an empty
     cell with occupied cells on both sides along its row and along its column. Returns holes / (holes +
     occupied cells); NaN when no point lies in front of ``place`` or the image would be too large."""
-    d = points - place
-    m = d.mean(axis=0)
-    m /= max(float(np.linalg.norm(m)), np.finfo(float).tiny)
-    z = d @ m
-    front = z > 1e-12 * float(np.abs(d).max())
-    if front.sum() < 3:
+    uv = _gnomonic(points, place)[2]
+    if len(uv) < 3:
         return float("nan")
-    d, z = d[front], z[front]
-    e1 = np.cross(m, [1.0, 0.0, 0.0] if abs(m[0]) < 0.9 else [0.0, 1.0, 0.0])
-    e1 /= np.linalg.norm(e1)
-    e2 = np.cross(m, e1)
-    uv = np.stack([d @ e1 / z, d @ e2 / z], axis=1)
     nn = float(np.median(cKDTree(uv).query(uv, k=2)[0][:, 1]))
     if not nn > 0:
         return float("nan")

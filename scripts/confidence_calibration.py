@@ -26,24 +26,14 @@ import warnings
 
 import numpy as np
 
-
-def _auroc(score: np.ndarray, positive: np.ndarray) -> float:
-    """Area under the ROC curve of ``score`` (higher = more likely positive) for the boolean labels
-    ``positive``; ties counted half (the Mann-Whitney statistic). NaN when either class is empty."""
-    pos, neg = score[positive], score[~positive]
-    if not len(pos) or not len(neg):
-        return float("nan")
-    from scipy.stats import rankdata
-
-    ranks = rankdata(np.concatenate([pos, neg]))
-    return float((ranks[: len(pos)].sum() - len(pos) * (len(pos) + 1) / 2) / (len(pos) * len(neg)))
+from ocmg_o3d.eval.metrics import auroc
 
 
 def _row(conf: np.ndarray, wrong: np.ndarray, thresholds) -> dict:
     return {"points": int(len(conf)), "wrong_share": float(wrong.mean()),
             "conf_wrong": float(conf[wrong].mean()) if wrong.any() else float("nan"),
             "conf_right": float(conf[~wrong].mean()) if (~wrong).any() else float("nan"),
-            "auroc": _auroc(1.0 - conf, wrong),
+            "auroc": auroc(1.0 - conf, wrong),
             "below": {str(t): [int((conf < t).sum()), float(wrong[conf < t].mean()) if (conf < t).any()
                                else float("nan")] for t in thresholds}}
 
@@ -93,7 +83,7 @@ def main(argv=None) -> None:
                 applied.append(np.where(against, 0.0, c[q]))
                 row.update(vote_against=int(against.sum()), vote_against_wrong=int((against & wrong).sum()),
                            conf_vote_against=float(c[q][against].mean()) if against.any() else float("nan"),
-                           auroc_applied=_auroc(1.0 - applied[-1], wrong))
+                           auroc_applied=auroc(1.0 - applied[-1], wrong))
                 print(f"  vote against the sign returned: {row['vote_against']} points, {row['vote_against_wrong']} "
                       f"of them wrong, their confidence {row['conf_vote_against']:.2f}; AUROC applied "
                       f"{row['auroc_applied']:.3f}", flush=True)
@@ -105,7 +95,7 @@ def main(argv=None) -> None:
         allr = _row(np.concatenate(pooled[0]), np.concatenate(pooled[1]), thresholds)
         print(_line(f"pooled ({len(rows)} clouds)", allr))
         if applied:
-            allr["auroc_applied"] = _auroc(1.0 - np.concatenate(applied), np.concatenate(pooled[1]))
+            allr["auroc_applied"] = auroc(1.0 - np.concatenate(applied), np.concatenate(pooled[1]))
             print(f"pooled AUROC applied {allr['auroc_applied']:.3f}")
         if a.out:
             with open(a.out, "w") as f:

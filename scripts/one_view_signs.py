@@ -18,7 +18,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import sys
 import time
 import warnings
 from pathlib import Path
@@ -37,12 +36,10 @@ def main(argv=None) -> None:
     a = ap.parse_args(argv)
 
     import ocmg_o3d as oc
+    from ocmg_o3d.eval.metrics import auroc
     from ocmg_o3d.eval.protocol import list_shapes
     from ocmg_o3d.eval.scan_bench import make_scans
     from ocmg_o3d.initializer import _initial_normals
-
-    sys.path.insert(0, str(Path(__file__).resolve().parent))
-    from confidence_calibration import _auroc
 
     kinds = a.kinds.split(",")
     rows = []
@@ -68,7 +65,7 @@ def main(argv=None) -> None:
             turned = o.view[1].get("turned") if one else None
             row = {"shape": shape.name, "kind": kind, "points": len(s.points), "orientation": o.info.orientation,
                    "one_view": one, "turned": turned, "wrong": int(wrong.sum()), "global_right": bool(majority),
-                   "auroc": _auroc(1.0 - conf, wrong), "conf_wrong": float(conf[wrong].mean()) if wrong.any()
+                   "auroc": auroc(1.0 - conf, wrong), "conf_wrong": float(conf[wrong].mean()) if wrong.any()
                    else float("nan"), "conf_right": float(conf[~wrong].mean()),
                    "seconds_conf": t1 - t0, "seconds_plain": t2 - t1}
             rows.append(row)

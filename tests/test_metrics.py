@@ -144,3 +144,18 @@ def test_jet_estimator_orients_a_torus_and_rejects_bad_k():
     assert np.percentile(err, 99) < 5.0, f"99th percentile error {np.percentile(err, 99):.2f} deg (tolerance 5)"
     with pytest.raises(ValueError, match="k is 5; a degree-2 jet needs 6"):
         jet_normals(p, 5)
+
+
+def test_auroc_against_its_definition():
+    """``auroc``: 1 when every positive scores above every negative, 0 when below, 0.5 for ties; on random
+    scores it equals the share of (positive, negative) pairs ordered right, ties half (counted directly)."""
+    pos = np.array([True, True, False, False])
+    assert metrics.auroc([3, 4, 1, 2], pos) == 1.0
+    assert metrics.auroc([1, 2, 3, 4], pos) == 0.0
+    assert metrics.auroc([1, 1, 1, 1], pos) == 0.5
+    assert np.isnan(metrics.auroc([1, 2], [True, True])), "one class empty must give NaN"
+    rng = np.random.default_rng(0)
+    s, lab = rng.integers(0, 5, 300).astype(float), rng.random(300) < 0.3
+    d = s[lab][:, None] - s[~lab][None, :]
+    pairs = float(((d > 0) + 0.5 * (d == 0)).mean())
+    assert abs(metrics.auroc(s, lab) - pairs) < 1e-12, (metrics.auroc(s, lab), pairs)

@@ -548,8 +548,8 @@ def test_the_one_view_rule_acts_on_tiles(views):
     with_sensor = oc.refine_normals_array(p, viewpoint=s.sensors[0], max_tile_points=10000, return_confidence=False)
     with pytest.warns(oc.OrientationWarning):
         without = oc.refine_normals_array(p, max_tile_points=10000, return_confidence=False)
-    gap = np.degrees(np.arccos(np.clip(np.abs(np.einsum("ij,ij->i", with_sensor, without)), 0, 1)))
-    assert np.percentile(gap, 99) < 1e-5, f"tiles' normals {np.percentile(gap, 99):.2e} deg apart (99th percentile)"
+    gap = float(np.degrees(np.arccos(np.clip(np.abs(np.einsum("ij,ij->i", with_sensor, without)), 0, 1))).max())
+    assert gap < 1e-5, f"tiles' unoriented normals {gap:.2e} deg apart with and without the sensor"
 
 
 def test_a_scene_without_its_sensor_takes_the_side_without_shadows(monkeypatch):

@@ -16,7 +16,7 @@ from typing import Iterable, Mapping, Sequence
 import numpy as np
 
 __all__ = [
-    "angle_errors", "rmse", "needs_global_flip", "cnd_targets", "pgp", "pgp_curve", "pgp_auc",
+    "angle_errors", "rmse", "needs_global_flip", "cnd_targets", "pgp", "pgp_curve", "pgp_auc", "auroc",
     "ShapeScore", "score", "average_scores", "PGP_THRESHOLDS",
 ]
 
@@ -64,6 +64,20 @@ def rmse(angles: np.ndarray) -> float:
     """Root mean square of ``angles`` (degrees)."""
     a = np.asarray(angles, dtype=np.float64)
     return float(np.sqrt(np.mean(a * a)))
+
+
+def auroc(score, positive) -> float:
+    """Area under the ROC curve of ``score`` (N,) (higher = more likely positive) for the boolean labels
+    ``positive`` (N,): the Mann-Whitney statistic, ties counted half (0.5: chance; 1: every positive above
+    every negative). NaN when either class is empty."""
+    from scipy.stats import rankdata
+
+    score, positive = np.asarray(score, dtype=np.float64), np.asarray(positive, dtype=bool)
+    pos, neg = score[positive], score[~positive]
+    if not len(pos) or not len(neg):
+        return float("nan")
+    ranks = rankdata(np.concatenate([pos, neg]))
+    return float((ranks[: len(pos)].sum() - len(pos) * (len(pos) + 1) / 2) / (len(pos) * len(neg)))
 
 
 def cnd_targets(points, clean_points, clean_normals) -> np.ndarray:
