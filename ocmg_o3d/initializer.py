@@ -128,10 +128,12 @@ _VIEW_TURN_DEG = 20.0
 #: one view's global sign: the side whose image has fewer holes (_shadow_side), when fewer by more than the factor
 #: _SIDE_MARGIN (BENCHMARKS.md section 4zb: on the train split's 26 one-view scans any margin from 1.11 to 1.16 took
 #: all 26 right; 23 were right before, and 1.10 or less turned cube_minus_sphere wrong); images in cells of
-#: _HOLE_CELLS image spacings, at most _HOLE_MAX_CELLS; on at most _SIDE_ROWS points, places at _SIDE_DISTANCES
+#: _HOLE_CELLS image spacings (the median over about _HOLE_SPACING_ROWS of the points), at most _HOLE_MAX_CELLS;
+#: on at most _SIDE_ROWS points, places at _SIDE_DISTANCES
 _SIDE_MARGIN = 1.15
 _HOLE_CELLS = 3.0
 _HOLE_MAX_CELLS = 40_000_000
+_HOLE_SPACING_ROWS = 5_000
 _SIDE_ROWS = 50_000
 _SIDE_DISTANCES = (1.0, 1.5, 2.0, 3.0, 4.0, 8.0)
 #: the origin's one-sided check takes neighbours as one sign-consistent region when their oriented normals are
@@ -1059,13 +1061,18 @@ def toward_view(normals: np.ndarray, points: np.ndarray, place: np.ndarray, side
 
 def _image_holes(points: np.ndarray, place: np.ndarray) -> float:
     """The share of holes in the image of ``points`` (N, 3) seen from ``place`` (3,): gnomonic, in cells
-    :data:`_HOLE_CELLS` times the points' median nearest-neighbour spacing in that image; a hole is an empty
+    :data:`_HOLE_CELLS` times the points' median nearest-neighbour spacing in that image (of every ``N //
+    _HOLE_SPACING_ROWS``-th point in front, their neighbours among all); a hole is an empty
     cell with occupied cells on both sides along its row and along its column. Returns holes / (holes +
     occupied cells); NaN when no point lies in front of ``place`` or the image would be too large."""
     uv = _gnomonic(points, place)[2]
     if len(uv) < 3:
         return float("nan")
-    nn = float(np.median(cKDTree(uv).query(uv, k=2)[0][:, 1]))
+    # the spacing of every image point would be 4x slower for the same verdicts (BENCHMARKS.md section 4zc); an
+    # unbalanced tree builds 2x faster here and is queried once
+    tree = cKDTree(uv, balanced_tree=False, compact_nodes=False)
+    step = max(1, len(uv) // _HOLE_SPACING_ROWS)
+    nn = float(np.median(tree.query(uv[::step], k=2, workers=-1)[0][:, 1]))
     if not nn > 0:
         return float("nan")
     ij = np.floor(uv / (_HOLE_CELLS * nn)).astype(np.int64)
@@ -1107,7 +1114,7 @@ def _shadow_side(points: np.ndarray, normals: np.ndarray, *, seed: int = 0) -> d
     p, nrm = points[sub], normals[sub]
     lo, hi = p.min(axis=0), p.max(axis=0)
     mid, diag = (lo + hi) / 2.0, float(np.linalg.norm(hi - lo)) or 1.0
-    nn = float(np.median(cKDTree(p).query(p, k=2)[0][:, 1]))
+    nn = float(np.median(cKDTree(p).query(p, k=2, workers=-1)[0][:, 1]))
     score = []
     for sgn in (1.0, -1.0):
         signed = nrm * sgn

@@ -579,3 +579,21 @@ def test_a_scene_without_its_sensor_takes_the_side_without_shadows(monkeypatch):
     monkeypatch.setattr(initializer, "_SIDE_MARGIN", np.inf)  # the rule off: the outward guess
     off = scans.facing(initializer._initial_normals(p, seed=0).normals, p, sensor)
     assert off <= 1.0, f"without the shadows' side {off:.2f} % faces the camera: the scene no longer tests the rule"
+
+
+def test_image_holes_measure_a_square_hole_in_a_sheet():
+    """A jittered grid sheet of 90,000 points with a square hole of 4 % of its area, seen from far above: the
+    hole's share of the image is 4 % less the cells its rim points reach into; the whole sheet has none (the
+    image spacing is taken from a subsample of the points, as for clouds of this size)."""
+    from ocmg_o3d.initializer import _image_holes
+
+    g = (np.arange(300) + 0.5) / 150.0 - 1.0
+    x, y = (a.ravel() for a in np.meshgrid(g, g))
+    rng = np.random.default_rng(0)
+    p = np.stack([x, y, np.zeros_like(x)], axis=1) + rng.normal(0.0, 0.001, (len(x), 3))
+    place = np.array([0.0, 0.0, 20.0])
+    assert _image_holes(p, place) == 0.0, "holes in a sheet without any"
+    cut = p[(np.abs(p[:, 0]) > 0.2) | (np.abs(p[:, 1]) > 0.2)]
+    share = _image_holes(cut, place)
+    # (measured 0.0363: the hole's 133 x 133 spacings in cells of 3, less a rim of partly filled cells)
+    assert 0.03 < share < 0.041, f"a square hole of 4 % of the sheet measured {share:.4f} of its image"
