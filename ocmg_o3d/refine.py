@@ -211,6 +211,10 @@ def refine_normals_array(points, *, viewpoint=None, init=None, model=None, mode:
         the predictions of all patches it is kept in, its sign the weighted
         vote of those patches' sign decisions (relative to its initial
         normal). A one-normal-per-query model always runs every point.
+        On clean clouds, uneven density included, ``balanced`` is worth its
+        time (4 clouds of the test split: unoriented error 8.7 % lower at
+        1.35x the seconds); with noise it gains under 1 % (BENCHMARKS.md
+        section 5).
     batch_size : int, default :data:`DEFAULT_BATCH` (32)
         Query patches per forward pass; the result does not depend on it
         beyond float rounding (< 1e-5 degrees measured).
