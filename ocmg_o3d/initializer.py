@@ -1068,7 +1068,7 @@ def _image_holes(points: np.ndarray, place: np.ndarray) -> float:
     uv = _gnomonic(points, place)[2]
     if len(uv) < 3:
         return float("nan")
-    # the spacing of every image point would be 4x slower for the same verdicts (BENCHMARKS.md section 4zc); an
+    # the spacing of every image point made the rule 2.4x slower for the same verdicts (BENCHMARKS.md 4zc); an
     # unbalanced tree builds 2x faster here and is queried once
     tree = cKDTree(uv, balanced_tree=False, compact_nodes=False)
     step = max(1, len(uv) // _HOLE_SPACING_ROWS)
