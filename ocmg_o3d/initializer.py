@@ -14,9 +14,13 @@ Pipeline, all in float64 on a recentred, unit-diagonal copy of the points:
    component more than 1e4 times smaller than the cloud is estimated again in
    its own frame (Open3D's one-pass covariance loses its digits there);
 4. signs: smoother *guide* normals (PCA at ``k_orient = 112``) are oriented
-   per connected component of the k-nearest-neighbour graph with Open3D's
-   ``orient_normals_consistent_tangent_plane`` (Hoppe's MST, graph k=10),
-   run in the component's own frame (centred, unit diagonal: qhull's
+   per connected component of the k-nearest-neighbour graph by Hoppe's MST
+   (graph k=10). On clouds whose noise statistic is at most 0.28 it runs
+   with scipy on the k-nearest-neighbour graph (:func:`_orient_mst`, no
+   Delaunay step: 5-7x faster, the same signs on low-noise clouds); on noisier
+   ones with Open3D's ``orient_normals_consistent_tangent_plane``, whose
+   trees differ there in whole regions and whose signs were right more often.
+   Open3D's runs in the component's own frame (centred, unit diagonal: qhull's
    tolerances are relative to the coordinates) on a copy jittered by 1e-6, which avoids qhull's
    degenerate and very slow cases on planar parts (DESIGN.md: 249 s -> 4 s on 100K points of fandisk);
 5. each component's guide is flipped as a whole to point outward, judged by
@@ -65,7 +69,7 @@ from .viewpoint import OrientationWarning, face, origin_is_sensor
 __all__ = ["InitInfo", "noise_statistic", "choose_k", "repair_signs", "isolated_points", "estimate_initial_normals",
            "initial_normals"]
 
-#: Points per component below which Open3D's MST is not used (own MST instead).
+#: Points per component below which neither MST of step 4 runs (:func:`_orient_small` instead).
 _MIN_O3D_COMPONENT = 64
 #: from this many distinct points on, the fine PCA runs beside the MST (:func:`_pca_o3d_released`; on a
 #: 100K-point cloud the pair took 6.7 s instead of 7.8 s in sequence); below it the thread is not worth starting
@@ -100,6 +104,11 @@ _REPAIR_MAX_NOISE = 0.28
 #: the Poisson sign check's gate: the sign repair's noise gate, reused (the 112 train clouds its rule was chosen on
 #: all had 0.26 or less; not calibrated on its own), and a floor on the distinct points (a guard, not measured)
 _POISSON_MAX_NOISE = _REPAIR_MAX_NOISE
+#: on clouds whose noise statistic passes the repair's gate the MST runs with scipy (:func:`_orient_mst`, no
+#: Delaunay: on 100K points 0.7 s against Open3D's 4-6 s); above it Open3D's: there the trees of the two graphs
+#: differ in whole regions (held-apart train clouds at med / high noise: 27-98 % of the signs the same) and the
+#: outward flip then went the wrong way on 3 of 6 with scipy's, on none with Open3D's (BENCHMARKS.md section 5)
+_SCIPY_MST_MAX_NOISE = _REPAIR_MAX_NOISE
 _POISSON_MIN_POINTS = 2000
 #: isolated points: a k-NN edge (k = _GRAPH_K) is kept while no longer than this times the smaller of its two
 #: points' k-th neighbour distances; groups of fewer than _GRAPH_K points it leaves apart are isolated
@@ -413,6 +422,39 @@ def _orient_small(points: np.ndarray, normals: np.ndarray) -> np.ndarray:
         if out[i] @ out[pred[i]] < 0:
             out[i] = -out[i]
     return out
+
+
+def _orient_mst(points: np.ndarray, normals: np.ndarray, k: int) -> np.ndarray:
+    """Hoppe's MST orientation on the ``k``-nearest-neighbour graph, with scipy (no Delaunay step).
+
+    The spanning tree of the graph weighted ``1 - |n_i . n_j|`` (each
+    undirected edge once); every point then takes the sign that agrees with
+    its tree's highest point (turned to +z) along the tree's path. The signs
+    come from the connected components of the tree's double cover (nodes
+    ``(i, +)`` and ``(i, -)``; an edge whose normals disagree crosses): exact,
+    without a traversal in Python. ``normals`` (N, 3) unit; returns them with
+    signs changed only.
+    """
+    n = len(points)
+    kk = int(min(k, n - 1))
+    nb = cKDTree(points).query(points, k=kk + 1, workers=-1)[1]
+    rows, cols = np.repeat(np.arange(n), kk), nb[:, 1:].ravel()
+    key = np.unique(np.minimum(rows, cols).astype(np.int64) * n + np.maximum(rows, cols))
+    a, b = key // n, key % n
+    w = 1.0 - np.abs(np.einsum("ij,ij->i", normals[a], normals[b])) + 1e-9  # > 0: a zero weight is no edge
+    tree = minimum_spanning_tree(coo_matrix((w, (a, b)), shape=(n, n))).tocoo()
+    ta, tb = tree.row, tree.col
+    cross = np.einsum("ij,ij->i", normals[ta], normals[tb]) < 0
+    n_tree, comp = connected_components(tree, directed=False)
+    heads = np.concatenate([np.where(cross, tb + n, tb), np.where(cross, tb, tb + n)])
+    cover = coo_matrix((np.ones(2 * len(ta)), (np.concatenate([ta, ta + n]), heads)), shape=(2 * n, 2 * n))
+    label = connected_components(cover, directed=False)[1]
+    order = np.lexsort((-points[:, 2], comp))  # by tree, highest point first
+    first = order[np.r_[0, np.flatnonzero(np.diff(comp[order])) + 1]]
+    root = np.empty(n_tree, dtype=np.int64)
+    root[comp[first]] = first
+    sign = np.where(label[:n] == label[root[comp]], 1.0, -1.0) * np.where(normals[root, 2] < 0, -1.0, 1.0)[comp]
+    return normals * sign[:, None]
 
 
 def _orient_o3d(points: np.ndarray, normals: np.ndarray, k_mst: int, seed: int) -> np.ndarray:
@@ -748,6 +790,7 @@ def _initial_normals(pts: np.ndarray, *, k: int | None = None, k_mst: int | None
     if closed_hint is not None:
         hint = np.zeros(n)
         np.maximum.at(hint, inverse, np.asarray(closed_hint, dtype=np.float64))
+    quiet = bool(stat <= _SCIPY_MST_MAX_NOISE)  # NaN (not computed): Open3D's MST
     with ThreadPoolExecutor(1) as pool:
         fine = None
         if overlap:
@@ -756,7 +799,10 @@ def _initial_normals(pts: np.ndarray, *, k: int | None = None, k_mst: int | None
             started.wait()  # it then releases the GIL within microseconds; a later start only costs time
         for c, sel in enumerate(members):
             p, g = uq[sel], guide[sel]
-            g = _orient_o3d(p, g, k_mst, seed + c) if len(sel) >= _MIN_O3D_COMPONENT else _orient_small(p, g)
+            if len(sel) < _MIN_O3D_COMPONENT:
+                g = _orient_small(p, g)
+            else:
+                g = _orient_mst(p, g, k_mst) if quiet else _orient_o3d(p, g, k_mst, seed + c)
             whole[c] = _encloses(g, area[sel])
             closed[c] = whole[c] or (hint is not None and float(hint[sel].mean()) > 0.5)
             # outward: right for closed components, and the guess for open ones unless a sensor decides below

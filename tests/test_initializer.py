@@ -104,6 +104,53 @@ def test_two_separate_spheres_both_outward():
         f"outward fractions {(cos[:8000] > 0).mean():.4f}, {(cos[8000:] > 0).mean():.4f}"
 
 
+def test_scipy_mst_makes_random_signs_consistent_per_piece():
+    # two spheres (two trees), each normal's sign drawn at random: every sphere comes out one consistent sign,
+    # its highest point's normal up, and only signs change
+    from ocmg_o3d.initializer import _orient_mst
+
+    rng = np.random.default_rng(1)
+    p1, n1 = sphere_points(6000, rng)
+    p2, n2 = sphere_points(4000, rng, radius=0.5)
+    p, truth = np.concatenate([p1, p2 + [5.0, 0, 0]]), np.concatenate([n1, n2])
+    given = truth * rng.choice([-1.0, 1.0], size=(len(p), 1))
+    out = _orient_mst(p, given, 10)
+    assert np.array_equal(np.abs(out), np.abs(given)), "more than signs changed"
+    for part, top in ((slice(0, 6000), int(np.argmax(p1[:, 2]))), (slice(6000, None), 6000 + int(np.argmax(p2[:, 2])))):
+        cos = np.einsum("ij,ij->i", out[part], truth[part])
+        agree = max((cos > 0).mean(), (cos < 0).mean())
+        assert agree == 1.0, f"sphere {part}: {100 * (1 - agree):.3f} % of the signs disagree with the rest"
+        assert out[top, 2] > 0, f"the highest point's normal points down ({out[top]})"
+
+
+def test_scipy_mst_gives_open3d_signs_on_low_noise_clouds(monkeypatch):
+    # the gate sends low-noise clouds to scipy's MST: there the initialiser's output must be Open3D's MST's
+    # (the torus, low noise; 20K points; noise statistic under the gate)
+    import ocmg_o3d.initializer as init_mod
+
+    s = next(protocol.make_variants("torus_analytic", ("low",), n_points=20_000, seed=0))
+    calls = []
+    real = init_mod._orient_mst
+    monkeypatch.setattr(init_mod, "_orient_mst", lambda *a, **kw: calls.append(1) or real(*a, **kw))
+    new, info = estimate_initial_normals(s.points, return_info=True)
+    assert calls and info.noise_statistic <= init_mod._SCIPY_MST_MAX_NOISE, \
+        f"scipy's MST did not run (noise statistic {info.noise_statistic:.3f})"
+    monkeypatch.setattr(init_mod, "_SCIPY_MST_MAX_NOISE", -1.0)
+    old = estimate_initial_normals(s.points)
+    assert len(calls) == 1, "the closed gate still ran scipy's MST"
+    same = (np.einsum("ij,ij->i", new, old) > 0).mean()
+    assert same == 1.0, f"{100 * (1 - same):.3f} % of the signs differ from Open3D's MST"
+
+
+def test_noisy_clouds_keep_open3d_mst(monkeypatch):
+    import ocmg_o3d.initializer as init_mod
+
+    s = next(protocol.make_variants("sphere_analytic", ("high",), n_points=20_000, seed=0))
+    monkeypatch.setattr(init_mod, "_orient_mst", lambda *a, **kw: pytest.fail("scipy's MST ran on a noisy cloud"))
+    _, info = estimate_initial_normals(s.points, return_info=True)
+    assert info.noise_statistic > init_mod._SCIPY_MST_MAX_NOISE, f"statistic {info.noise_statistic:.3f}"
+
+
 def test_fine_pca_beside_the_mst_gives_the_sequential_normals(monkeypatch):
     # a 1e-3 sphere (estimated again in its own frame) 1e4 away from a 25K-point 1e3 one: the threaded fine
     # PCA (Open3D's tensor API, above _OVERLAP_MIN_POINTS) must give what the sequential one gives
