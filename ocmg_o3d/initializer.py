@@ -17,7 +17,7 @@ Pipeline, all in float64 on a recentred, unit-diagonal copy of the points:
    per connected component of the k-nearest-neighbour graph by Hoppe's MST
    (graph k=10). On clouds whose noise statistic is at most 0.28 it runs
    with scipy on the k-nearest-neighbour graph (:func:`_orient_mst`, no
-   Delaunay step: 5-7x faster, the same signs on low-noise clouds); on noisier
+   Delaunay step: 5-7.5x faster, the same signs on low-noise clouds); on noisier
    ones with Open3D's ``orient_normals_consistent_tangent_plane``, whose
    trees differ there in whole regions and whose signs were right more often.
    Open3D's runs in the component's own frame (centred, unit diagonal: qhull's
@@ -106,8 +106,8 @@ _REPAIR_MAX_NOISE = 0.28
 _POISSON_MAX_NOISE = _REPAIR_MAX_NOISE
 #: on clouds whose noise statistic passes the repair's gate the MST runs with scipy (:func:`_orient_mst`, no
 #: Delaunay: on 100K points 0.7 s against Open3D's 4-6 s); above it Open3D's: there the trees of the two graphs
-#: differ in whole regions (held-apart train clouds at med / high noise: 27-98 % of the signs the same) and the
-#: outward flip then went the wrong way on 3 of 6 with scipy's, on none with Open3D's (BENCHMARKS.md section 5)
+#: differ in whole regions (held-apart train clouds at med / high noise: 27-100 % of the signs the same, under 98 %
+#: on 6 of 8) and the outward flip then went the wrong way on 3 of 6 with scipy's (BENCHMARKS.md section 5)
 _SCIPY_MST_MAX_NOISE = _REPAIR_MAX_NOISE
 _POISSON_MIN_POINTS = 2000
 #: isolated points: a k-NN edge (k = _GRAPH_K) is kept while no longer than this times the smaller of its two
