@@ -105,7 +105,7 @@ _REPAIR_MAX_NOISE = 0.28
 #: all had 0.26 or less; not calibrated on its own), and a floor on the distinct points (a guard, not measured)
 _POISSON_MAX_NOISE = _REPAIR_MAX_NOISE
 #: on clouds whose noise statistic passes the repair's gate the MST runs with scipy (:func:`_orient_mst`, no
-#: Delaunay: on 100K points 0.7 s against Open3D's 4-6 s); above it Open3D's: there the trees of the two graphs
+#: Delaunay: on 100K points 0.7-0.9 s against Open3D's 4-6 s); above it Open3D's: there the trees of the two graphs
 #: differ in whole regions (held-apart train clouds at med / high noise: 27-100 % of the signs the same, under 98 %
 #: on 6 of 8) and the outward flip then went the wrong way on 3 of 6 with scipy's (BENCHMARKS.md section 5)
 _SCIPY_MST_MAX_NOISE = _REPAIR_MAX_NOISE
@@ -424,7 +424,7 @@ def _orient_small(points: np.ndarray, normals: np.ndarray) -> np.ndarray:
     return out
 
 
-def _orient_mst(points: np.ndarray, normals: np.ndarray, k: int) -> np.ndarray:
+def _orient_mst(points: np.ndarray, normals: np.ndarray, k: int, nbrs: np.ndarray | None = None) -> np.ndarray:
     """Hoppe's MST orientation on the ``k``-nearest-neighbour graph, with scipy (no Delaunay step).
 
     The spanning tree of the graph weighted ``1 - |n_i . n_j|`` (each
@@ -433,11 +433,12 @@ def _orient_mst(points: np.ndarray, normals: np.ndarray, k: int) -> np.ndarray:
     come from the connected components of the tree's double cover (nodes
     ``(i, +)`` and ``(i, -)``; an edge whose normals disagree crosses): exact,
     without a traversal in Python. ``normals`` (N, 3) unit; returns them with
-    signs changed only.
+    signs changed only. ``nbrs``: the points' nearest neighbours among
+    themselves (self first, at least ``k + 1`` columns), when already at hand.
     """
     n = len(points)
     kk = int(min(k, n - 1))
-    nb = cKDTree(points).query(points, k=kk + 1, workers=-1)[1]
+    nb = cKDTree(points).query(points, k=kk + 1, workers=-1)[1] if nbrs is None else nbrs[:, :kk + 1]
     rows, cols = np.repeat(np.arange(n), kk), nb[:, 1:].ravel()
     key = np.unique(np.minimum(rows, cols).astype(np.int64) * n + np.maximum(rows, cols))
     a, b = key // n, key % n
@@ -802,7 +803,9 @@ def _initial_normals(pts: np.ndarray, *, k: int | None = None, k_mst: int | None
             if len(sel) < _MIN_O3D_COMPONENT:
                 g = _orient_small(p, g)
             else:
-                g = _orient_mst(p, g, k_mst) if quiet else _orient_o3d(p, g, k_mst, seed + c)
+                # one component: the cloud's own neighbour lists are its graph (no second search)
+                whole_nb = nbrs if n_comp == 1 and nbrs.shape[1] > k_mst else None
+                g = _orient_mst(p, g, k_mst, whole_nb) if quiet else _orient_o3d(p, g, k_mst, seed + c)
             whole[c] = _encloses(g, area[sel])
             closed[c] = whole[c] or (hint is not None and float(hint[sel].mean()) > 0.5)
             # outward: right for closed components, and the guess for open ones unless a sensor decides below

@@ -17,6 +17,7 @@ from __future__ import annotations
 import argparse
 import json
 import time
+from contextlib import contextmanager
 from pathlib import Path
 
 import numpy as np
@@ -31,27 +32,32 @@ def _scores(normals, sample) -> tuple[float, float]:
             rmse(angle_errors(normals, sample.normals, oriented=True)[sample.eval_idx]))
 
 
-def _init(points, gate: float):
+@contextmanager
+def _gate(value: float):
+    """The initialiser's scipy-MST gate set to ``value`` (``-1``: closed, Open3D's MST everywhere) inside."""
     keep = initializer._SCIPY_MST_MAX_NOISE
-    initializer._SCIPY_MST_MAX_NOISE = gate
+    initializer._SCIPY_MST_MAX_NOISE = value
     try:
-        t0 = time.perf_counter()
-        out = initializer._initial_normals(points, seed=0, poisson_signs=True, drop_isolated=False)
-        return out, time.perf_counter() - t0
+        yield
     finally:
         initializer._SCIPY_MST_MAX_NOISE = keep
 
 
-def _refine(points, gate: float):
+def _timed(fn, points, gate: float):
+    with _gate(gate):
+        t0 = time.perf_counter()
+        out = fn(points)
+        return out, time.perf_counter() - t0
+
+
+def _init(points):
+    return initializer._initial_normals(points, seed=0, poisson_signs=True, drop_isolated=False)
+
+
+def _refine(points):
     from ocmg_o3d.refine import refine_normals_array
 
-    keep = initializer._SCIPY_MST_MAX_NOISE
-    initializer._SCIPY_MST_MAX_NOISE = gate
-    try:
-        t0 = time.perf_counter()
-        return refine_normals_array(points, seed=0, return_confidence=False), time.perf_counter() - t0
-    finally:
-        initializer._SCIPY_MST_MAX_NOISE = keep
+    return refine_normals_array(points, seed=0, return_confidence=False)
 
 
 def _same(a, b) -> bool:
@@ -118,7 +124,7 @@ def main(argv=None):
             row = {"shape": s.shape, "variant": s.variant}
             runs = {}
             for tag, g in ((("scipy", gate), ("open3d", -1.0)) if i % 2 == 0 else (("open3d", -1.0), ("scipy", gate))):
-                runs[tag] = _init(s.points, g)
+                runs[tag] = _timed(_init, s.points, g)
             new, old = runs["scipy"][0], runs["open3d"][0]
             row["stat"] = float(new.info.noise_statistic)
             row["path"] = "scipy" if row["stat"] <= gate else "open3d both"
@@ -128,15 +134,14 @@ def main(argv=None):
             row["same_sign_pct"] = float(100.0 * (dots > 0).mean())
             row["init"] = {k: _scores(v[0].normals, s) for k, v in runs.items()}
             if a.refine and not row["identical"]:
-                ref = {tag: _refine(s.points, g) for tag, g in (("scipy", gate), ("open3d", -1.0))}
+                ref = {tag: _timed(_refine, s.points, g) for tag, g in (("scipy", gate), ("open3d", -1.0))}
                 row["ocmg"] = {k: _scores(v[0], s) for k, v in ref.items()}
                 row["ocmg_s"] = {k: v[1] for k, v in ref.items()}
             rows.append(row)
             print(json.dumps(row), flush=True)
             (out / "results.json").write_text(json.dumps(rows, indent=1))
-    lines = _table(rows)
-    (out / "results.md").write_text("\n".join(lines) + "\n")
-    print("\n".join(lines))
+    (out / "results.md").write_text("\n".join(_table(rows)) + "\n")
+    print((out / "results.md").read_text())
 
 
 if __name__ == "__main__":
