@@ -7,7 +7,7 @@ Public surface::
                     poisson_signs=True, seed=0)                         #   + Poisson sign check
     estimate_initial_normals(points, ...)                               # the same on (N, 3) arrays
     refine_normals(pcd, *, viewpoint=None, init=None, model=None,       # OCMG-Net refinement
-                   mode="fast", poisson_signs=True, seed=0)
+                   mode="auto", poisson_signs=True, seed=0)
     Direction(vector), OrientationWarning, read_viewpoint(path)         # where the sensor was
     reconstruct(pcd, *, depth=8, backend="open3d", trim=0.0)            # Poisson surface
     denoise(pcd, *, normals=None, iterations=15, k=15)                  # normal-guided denoising

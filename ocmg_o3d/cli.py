@@ -405,7 +405,7 @@ def _parser() -> argparse.ArgumentParser:
     d.add_argument("--noise", default="med", choices=["low", "med", "high"])
     d.add_argument("--points", type=int, default=100_000)
     d.add_argument("--seed", type=int, default=0)
-    d.add_argument("--mode", default="fast", choices=["fast", "balanced", "accurate"])
+    d.add_argument("--mode", default="auto", choices=["auto", "fast", "balanced", "accurate"])
     d.add_argument("--out", default="out/demo")
     d.set_defaults(func=_demo)
     i = sub.add_parser("init", help="write a cloud with data-driven PCA+MST normals")
@@ -421,7 +421,7 @@ def _parser() -> argparse.ArgumentParser:
     r.add_argument("output")
     r.add_argument("--init", default="initial", choices=["initial", "cloud"],
                    help="start from the built-in initialiser or from the normals stored in the input")
-    r.add_argument("--mode", default="fast", choices=["fast", "balanced", "accurate"])
+    r.add_argument("--mode", default="auto", choices=["auto", "fast", "balanced", "accurate"])
     r.add_argument("--precision", default="float32", choices=["float32", "bfloat16"],
                    help="network arithmetic (bfloat16: CPU autocast, for CPUs with AMX/AVX512-BF16)")
     r.add_argument("--model", default=None, help="weights file (default: the shipped model)")
@@ -450,7 +450,7 @@ def _parser() -> argparse.ArgumentParser:
     rt.add_argument("--sensor-fields", default="", help="per-point sensor position attributes (sx,sy,sz)")
     rt.add_argument("--invalid", default="error", choices=["error", "keep"],
                     help="tiles with NaN points: report them as failed, or keep the rows with NaN normals")
-    rt.add_argument("--mode", default="fast", choices=["fast", "balanced", "accurate"])
+    rt.add_argument("--mode", default="auto", choices=["auto", "fast", "balanced", "accurate"])
     rt.add_argument("--model", default=None, help="weights file (default: the shipped model)")
     rt.add_argument("--seed", type=int, default=0)
     rt.add_argument("--device", default="cpu", help="where each worker runs the network: cpu, cuda, cuda:N, auto")
@@ -549,7 +549,7 @@ def _parser() -> argparse.ArgumentParser:
     t.add_argument("--scan-points", type=int, default=50_000, help="points per virtual scan at most")
     t.add_argument("--init-from", default="",
                    help="fine-tune: start a fresh run from these weights (.safetensors of the same --config, "
-                        "up to its name, patch_span and scale selectors, whose tensors are not taken)")
+                        "up to its name, patch_span, hier_k and scale selectors, whose tensors are not taken)")
     t.add_argument("--init-selector", default="",
                    help="train on the initial normals after this model's scale selector (a weights file or "
                         "'default'), as inference feeds the network; protocol clouds only")

@@ -547,7 +547,7 @@ def _model_id(model) -> str:
 def refine_tiles(inputs, out_dir, *, scheduler: str | None = None, n_workers: int = 2,
                  threads_per_worker: int = 1, method: str = "refine", viewpoint=None, airborne: bool | None = None,
                  sensor_fields: tuple[str, ...] | None = None, invalid: str = "error", model=None,
-                 mode: str = "fast", batch_size: int = 32, seed: int = 0, device: str = "cpu",
+                 mode: str = "auto", batch_size: int = 32, seed: int = 0, device: str = "cpu",
                  tile_points: int = 250_000,
                  save_confidence: bool = False, keep_work: bool = False, progress: bool = True) -> TilesReport:
     """Orient a tiled cloud on a Dask cluster, tile by tile, out of core.

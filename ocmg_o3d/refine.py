@@ -61,8 +61,22 @@ def _resolve_model(model):
 
 
 #: Inference modes of a patch-to-patch model: the neighbourhood size (in kept points, ``M``) that
-#: query selection keeps free around each query; ``None``: every point is a query.
-MODES = {"fast": 1.0, "balanced": 0.5, "accurate": None}
+#: query selection keeps free around each query; ``None``: every point is a query; ``"auto"`` (the default):
+#: on a cloud (or tile) whose noise statistic is at most :data:`AUTO_MAX_NOISE`, ``balanced``'s spacing with
+#: :data:`AUTO_HIER_K` neighbours in the hierarchy, ``fast`` as it is above it.
+MODES = {"auto": "auto", "fast": 1.0, "balanced": 0.5, "accurate": None}
+
+#: ``mode="auto"`` runs ``balanced``'s query patches, with :data:`AUTO_HIER_K`, up to this noise statistic
+#: (:func:`ocmg_o3d.initializer.noise_statistic`). On the test split every clean, stripe and gradient cloud is at
+#: 0.029 or less and every low-noise one at 0.091 or more: the extra predictions per point pay on the first
+#: (unoriented 7 % lower than ``fast`` over the 69 clouds) and with 10 neighbours they cost 1.9-2.0x Open3D
+#: PCA+MST k=96 on the sums of 6 such clouds (1.7-2.5x per cloud, ``fast`` 1.2-2.3x); on low-noise clouds the same
+#: was 1.2 % worse than ``fast`` (BENCHMARKS.md section 5).
+AUTO_MAX_NOISE = 0.06
+#: the neighbour counts of the hierarchy's layers that ``mode="auto"`` runs on quiet clouds (the model's own
+#: tensors: its edge MLPs are shared over the neighbours and max-pooled, so the count is free to change); one
+#: forward batch 0.6-0.7x the time of the shipped model's 16, 16, 8 (BENCHMARKS.md section 5)
+AUTO_HIER_K = (10, 10, 8)
 
 #: Query patches per forward pass. Small batches keep the per-edge features in cache: on this
 #: project's 2-core machine 32 ran a 50K cloud 2.1x faster than 256 (BENCHMARKS.md section 5).
@@ -153,7 +167,7 @@ def _drop_redundant(queries: np.ndarray, nb: np.ndarray, seed: int) -> np.ndarra
 FLIP_MARGIN = 1.0
 
 
-def refine_normals_array(points, *, viewpoint=None, init=None, model=None, mode: str = "fast",
+def refine_normals_array(points, *, viewpoint=None, init=None, model=None, mode: str = "auto",
                          batch_size: int = DEFAULT_BATCH,
                          seed: int = 0, flip_margin: float = FLIP_MARGIN, max_tile_points: int | None = 500_000,
                          precision: str = "float32", device: str = "cpu", return_confidence: bool = True,
@@ -202,19 +216,23 @@ def refine_normals_array(points, *, viewpoint=None, init=None, model=None, mode:
         not known, not a thin slab's two sheets nor views from several
         sides), are treated as sensed here too; their global sign stays a
         guess.
-    mode : {"fast", "balanced", "accurate"}, default "fast"
+    mode : {"auto", "fast", "balanced", "accurate"}, default "auto"
         For a patch-to-patch model, how many query patches to run:
         ``fast`` spaces queries one kept-neighbourhood apart and drops those
         whose kept points are all kept by other patches (about ``2 N / M``
         patches), ``balanced`` half that spacing, ``accurate`` uses every
-        point as a query. Each point's normal is the rank-weighted mean of
-        the predictions of all patches it is kept in, its sign the weighted
-        vote of those patches' sign decisions (relative to its initial
-        normal). A one-normal-per-query model always runs every point.
-        On clean clouds, uneven density included, ``balanced`` is worth its
-        time (4 clouds of the test split: unoriented error 8.7 % lower at
-        1.35x the seconds); with noise it gains under 1 % (BENCHMARKS.md
-        section 5).
+        point as a query; ``auto`` is ``balanced``'s spacing with
+        :data:`AUTO_HIER_K` (fewer) neighbours in the hierarchy on a cloud
+        (or tile) whose noise statistic is at most :data:`AUTO_MAX_NOISE`
+        (clean clouds, uneven density included) and ``fast`` on noisier
+        ones. Each point's
+        normal is the rank-weighted mean of the predictions of all patches it
+        is kept in, its sign the weighted vote of those patches' sign
+        decisions (relative to its initial normal). A one-normal-per-query
+        model always runs every point. On clean clouds, uneven density
+        included, the extra patches are worth their time (the test split's 69
+        such clouds: unoriented error 7 % lower with ``auto`` than ``fast``);
+        with noise ``balanced`` gains about 0.1 % (BENCHMARKS.md section 5).
     batch_size : int, default :data:`DEFAULT_BATCH` (32)
         Query patches per forward pass; the result does not depend on it
         beyond float rounding (< 1e-5 degrees measured).
@@ -423,7 +441,7 @@ def _refine_cloud(pts, init, net, mode, batch_size, seed, flip_margin, progress,
         if res[-1] is not None:
             res[-1][iso] = 0.0
         return res
-    guess = across = view = None
+    guess = across = view = oriented = None
     one_view = False  # open points without a sensor that one sensor could have seen (a depth frame, sensor unknown)
     check = False  # the Poisson check of the refined signs (noisy closed clouds, built-in initialiser)
     if init is None:
@@ -479,6 +497,12 @@ def _refine_cloud(pts, init, net, mode, batch_size, seed, flip_margin, progress,
     m = net.n_kept() if cfg.patch_to_patch else 1
     signs = parts or confidence or flip_margin < 1.0  # else the sign heads' outputs would be unused
     frac = MODES[mode]
+    if frac == "auto":
+        quiet = _quiet(pts, None if oriented is None else oriented.info, seed)
+        frac = MODES["balanced" if quiet else "fast"]
+        if quiet:
+            net = _with_hier_k(net, AUTO_HIER_K)
+            cfg = net.config
     if cfg.patch_to_patch and frac is not None:
         k = max(1, int(round(m * frac)))
         # a minimal cover only where the covering sets are the kept sets (k = M): then every point keeps a prediction
@@ -599,6 +623,44 @@ def _refine_cloud(pts, init, net, mode, batch_size, seed, flip_margin, progress,
     return _apply_sensor(normals, conf, rays, guess, points=pts, view=view)
 
 
+def _with_hier_k(net, ks):
+    """``net`` (an inference copy) with the hierarchy's neighbour counts ``ks``, each at most the model's own (a
+    copy sharing its tensors; ``net`` itself when the counts are its own or the layers are not as many)."""
+    from dataclasses import replace
+
+    own = tuple(net.config.hier_k)
+    ks = tuple(min(int(a), int(b)) for a, b in zip(ks, own))
+    if len(ks) != len(own) or ks == own:
+        return net
+    import copy
+
+    out = copy.copy(net)  # the modules below are replaced, not changed: the caller's net stays as it is
+    out._modules = dict(net._modules)
+    hier = copy.copy(net.hier)
+    hier._modules = dict(net.hier._modules)
+    layers = []
+    for layer, k in zip(net.hier.layers, ks):
+        layer = copy.copy(layer)
+        layer.k = k
+        layers.append(layer)
+    hier._modules["layers"] = type(net.hier.layers)(layers)
+    out._modules["hier"] = hier
+    out.config = replace(net.config, hier_k=ks)
+    return out
+
+
+def _quiet(pts: np.ndarray, info, seed: int) -> bool:
+    """Whether ``mode="auto"`` runs ``balanced``'s patches on ``pts``: its noise statistic, the initialiser's
+    (``info``, an :class:`ocmg_o3d.initializer.InitInfo`, when it ran here) or computed on the distinct points,
+    is at most :data:`AUTO_MAX_NOISE`."""
+    from .initializer import noise_statistic
+
+    stat = float("nan") if info is None else float(info.noise_statistic)
+    if not np.isfinite(stat):
+        stat = noise_statistic(np.unique(pts, axis=0), seed=seed)
+    return bool(stat <= AUTO_MAX_NOISE)
+
+
 #: a cloud (or tile) of fewer than this many patches' worth of points (``MIN_PATCHES * n_patch``, 384 for the
 #: default model) keeps the initial directions; the network still gives the signs' vote and the confidence. On
 #: unit spheres of 60 to 200 points (two seeds each) the network made the initialiser's normals worse (200 points,
@@ -637,7 +699,7 @@ def _apply_sensor(normals: np.ndarray, conf: np.ndarray | None, rays: np.ndarray
     return normals, conf
 
 
-def refine_normals(pcd, *, viewpoint=None, init=None, model=None, mode: str = "fast", batch_size: int = DEFAULT_BATCH,
+def refine_normals(pcd, *, viewpoint=None, init=None, model=None, mode: str = "auto", batch_size: int = DEFAULT_BATCH,
                    seed: int = 0,
                    max_tile_points: int | None = 500_000, precision: str = "float32", device: str = "cpu",
                    return_confidence: bool = False, poisson_signs: bool = True, progress: bool = False):

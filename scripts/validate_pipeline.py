@@ -62,7 +62,7 @@ def _run(a) -> list[dict]:
             row["selector"] = _score(select_scales(c.points, c.init, models[0].scale_selector, seed=a.seed,
                                                    tree=c.tree), s)
             for name, m in zip(names, models):
-                row[name] = _score(refine_normals_array(s.points, init=init, model=m, seed=a.seed,
+                row[name] = _score(refine_normals_array(s.points, init=init, model=m, seed=a.seed, mode="fast",
                                                         return_confidence=False), s)
             row["seconds"] = round(time.time() - t0, 1)
             rows.append(row)

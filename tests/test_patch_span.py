@@ -92,13 +92,16 @@ def test_refine_with_a_span_model_is_complete_and_keeps_the_input_untrained():
     assert gap < 1.0, f"untrained span model is {gap:.2f} deg from the plain one (expected < 1)"
 
 
-def test_fine_tune_may_change_only_name_and_span(tmp_path):
+def test_fine_tune_may_change_only_name_span_and_neighbour_counts(tmp_path):
     torch.manual_seed(0)
     path = tmp_path / "plain.safetensors"
     save_weights(OCMGNet(CPU_P2P_RES), path)
     plain = OCMGNet(CPU_P2P_RES)
     plain.load_state_dict(training._fine_tune_start(path, CPU_P2P_RES_SPAN), strict=True)  # the run's tensors
-    with pytest.raises(ValueError, match="in more than its name, patch_span and scale selectors"):
+    # the shipped file's hierarchy neighbour counts differ from the config it was trained as: tensors the same
+    start = training._fine_tune_start(path, replace(CPU_P2P_RES, hier_k=(10, 10, 8)))
+    assert all(torch.equal(v, plain.state_dict()[k]) for k, v in start.items())
+    with pytest.raises(ValueError, match="in more than its name, patch_span, hier_k and scale selectors"):
         training._fine_tune_start(path, replace(CPU_P2P_RES_SPAN, n_sample=64))
 
 

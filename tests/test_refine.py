@@ -116,6 +116,44 @@ def test_patch_to_patch_refine_is_complete_and_deterministic(mode):
     assert np.array_equal(n1, n2) and np.array_equal(c1, c2), "same seed, different output"
 
 
+@pytest.mark.parametrize("sigma, like", [(0.0, "balanced"), (0.05, "fast")])
+@pytest.mark.parametrize("given_init", [True, False], ids=["init-given", "init-built"])
+def test_auto_mode_is_balanced_with_fewer_neighbours_on_quiet_clouds_and_fast_on_noisy_ones(sigma, like, given_init):
+    from ocmg_o3d.initializer import noise_statistic
+    from ocmg_o3d.refine import AUTO_HIER_K, AUTO_MAX_NOISE
+
+    torch.manual_seed(0)
+    net = OCMGNet(TINY_P2P).eval()
+    fewer = OCMGNet(replace(TINY_P2P, hier_k=AUTO_HIER_K)).eval()  # the same tensors, fewer neighbours
+    fewer.load_state_dict(net.state_dict(), strict=True)
+    pts = _sphere(4000, seed=2)
+    pts = pts + np.random.default_rng(1).normal(0.0, sigma, pts.shape)
+    stat = noise_statistic(pts)
+    assert (stat <= AUTO_MAX_NOISE) == (like == "balanced"), f"noise statistic {stat:.3f}: not the case meant"
+    init = estimate_initial_normals(pts) if given_init else None
+    run = lambda m, model=net: refine_normals_array(pts, init=init, model=model, mode=m, seed=5)[0]  # noqa: E731
+    auto = run("auto")
+    expected = run("balanced", fewer) if like == "balanced" else run("fast")
+    assert np.array_equal(auto, expected), f"auto differs from {like} (noise statistic {stat:.3f})"
+    others = [run("fast"), run("balanced")] if like == "balanced" else [run("balanced")]
+    for other in others:  # the test can tell the modes apart
+        assert np.abs(auto - other).max() > 0, "auto gave another mode's normals too: the test cannot tell them apart"
+    assert net.hier.layers[0].k == TINY_P2P.hier_k[0] and net.config == TINY_P2P, "auto changed the caller's model"
+
+
+def test_fewer_hierarchy_neighbours_share_the_tensors_and_leave_the_model_alone():
+    from ocmg_o3d.refine import _inference_net, _with_hier_k
+
+    torch.manual_seed(0)
+    net = _inference_net(OCMGNet(TINY_P2P))
+    few = _with_hier_k(net, (10, 10, 8))
+    assert few.config.hier_k == (10, 10, 8) and [la.k for la in few.hier.layers] == [10, 10, 8]
+    assert [la.k for la in net.hier.layers] == list(TINY_P2P.hier_k) and net.config == TINY_P2P
+    assert all(a is b for a, b in zip(net.parameters(), few.parameters())), "the copy does not share the tensors"
+    assert _with_hier_k(net, TINY_P2P.hier_k) is net and _with_hier_k(net, (10, 10)) is net
+    assert _with_hier_k(net, (32, 32, 32)) is net, "counts above the model's own are capped at them"
+
+
 def test_patch_to_patch_output_rotates_with_input():
     torch.manual_seed(0)
     net = OCMGNet(TINY_P2P).eval()

@@ -16,9 +16,10 @@ Estimators are named:
   ``init-nocheck``: without the Poisson check (``poisson_signs=False``, the default before 2026-12-18);
   ``init-norepair``: without either (``sign_repair=False, poisson_signs=False``, the initialiser before both);
   ``init-poisson``: with the check named explicitly (``poisson_signs=True``, today the same as ``init``);
-- ``ocmg``, ``ocmg-balanced``, ``ocmg-accurate``: :func:`ocmg_o3d.refine_normals_array` in that mode
-  (default: ``fast``), initialised by ``init``, with the shipped model or ``model``;
-- ``ocmg@<estimator>``: the same network (fast mode) refining another estimator's normals,
+- ``ocmg``, ``ocmg-fast``, ``ocmg-balanced``, ``ocmg-accurate``: :func:`ocmg_o3d.refine_normals_array` in
+  that mode (default: ``auto``; before 2026-12-24 ``fast``, so older result files' ``ocmg`` rows are
+  ``fast``'s), initialised by ``init``, with the shipped model or ``model``;
+- ``ocmg@<estimator>``: the same network (default mode) refining another estimator's normals,
   e.g. ``ocmg@o3d-k30`` (timed together: the other estimator plus the refinement).
 
 The Open3D baselines are called as a user would (raw coordinates, float64),
@@ -97,7 +98,7 @@ def _ocmg(points, seed, *, mode, source, model):
     return refine_normals_array(points, init=init, model=model, mode=mode, seed=seed, return_confidence=False)
 
 
-_OCMG = re.compile(r"ocmg(?:-(fast|balanced|accurate))?(?:@(.+))?")
+_OCMG = re.compile(r"ocmg(?:-(auto|fast|balanced|accurate))?(?:@(.+))?")
 
 
 def _ocmg_source(name: str) -> str | None:
@@ -107,14 +108,14 @@ def _ocmg_source(name: str) -> str | None:
 
 
 def _ocmg_mode(name: str) -> str:
-    return _OCMG.fullmatch(name).group(1) or "fast"
+    return _OCMG.fullmatch(name).group(1) or "auto"
 
 
 def get_estimator(name: str, *, model=None) -> Estimator:
     """Resolve an estimator name (see the module docstring); ``model`` is used by the ``ocmg`` ones."""
     m = _OCMG.fullmatch(name)
     if m:
-        mode = m.group(1) or "fast"
+        mode = m.group(1) or "auto"
         source = get_estimator(m.group(2)) if m.group(2) else None
         if source is not None and source.name.startswith("ocmg"):
             raise ValueError(f"estimator {name!r}: the source of ocmg@ must not be ocmg itself")
@@ -152,7 +153,7 @@ def get_estimator(name: str, *, model=None) -> Estimator:
                          + (", with the Poisson sign check" if check else ", without the Poisson sign check"))
     raise ValueError(f"unknown estimator {name!r}; use o3d-k<K>, o3d-pca<K>-mst<M>, meshlab-k<K>, jet-k<K>, "
                      "ipsr, init, init-nocheck, init-norepair, init-poisson, "
-                     "ocmg[-fast|-balanced|-accurate] or ocmg@<estimator>")
+                     "ocmg[-auto|-fast|-balanced|-accurate] or ocmg@<estimator>")
 
 
 def _run_shape(shape, estimators: Sequence[str], variants: Sequence[str], n_points: int, seed: int,

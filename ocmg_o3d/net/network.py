@@ -24,7 +24,7 @@ from .qstn import QSTN
 from .scales import ScaleSelector, n_scales
 
 __all__ = ["ADDED_KEYS", "SELECTOR_FIELDS", "SELECTOR_PREFIXES", "OCMGConfig", "PAPER", "CPU", "CPU_P2P", "CPU_P2P_RES", "CPU_P2P_RES_NOAUG",
-           "CPU_P2P_RES_SPAN", "CONFIGS", "OCMGNet", "config_from_dict", "count_parameters"]
+           "CPU_P2P_RES_SPAN", "CPU_P2P_RES_K10", "CONFIGS", "OCMGNet", "config_from_dict", "count_parameters"]
 
 
 @dataclass(frozen=True)
@@ -163,8 +163,14 @@ CPU_P2P_RES_NOAUG = replace(CPU_P2P_RES, name="cpu-p2p-res-noaug", sign_augment=
 #: of the nearest points; the plain patch on clean, low-noise and variable-density clouds).
 CPU_P2P_RES_SPAN = replace(CPU_P2P_RES, name="cpu-p2p-res-span", patch_span=1.5)
 
+#: :data:`CPU_P2P_RES` with 10 neighbours in the hierarchy's first two layers, as ``mode="auto"`` runs the shipped
+#: tensors on clean clouds (:data:`ocmg_o3d.refine.AUTO_HIER_K`; ``hier_k`` only sets how many neighbours the shared
+#: edge MLPs are max-pooled over, not the tensors): for fine-tuning the shipped network as it runs there.
+CPU_P2P_RES_K10 = replace(CPU_P2P_RES, name="cpu-p2p-res-k10", hier_k=(10, 10, 8))
+
 #: Configurations by name (``ocmg-o3d train --config``).
-CONFIGS = {c.name: c for c in (PAPER, CPU, CPU_P2P, CPU_P2P_RES, CPU_P2P_RES_NOAUG, CPU_P2P_RES_SPAN)}
+CONFIGS = {c.name: c for c in (PAPER, CPU, CPU_P2P, CPU_P2P_RES, CPU_P2P_RES_NOAUG, CPU_P2P_RES_SPAN,
+                               CPU_P2P_RES_K10)}
 
 
 def count_parameters(model: nn.Module) -> int:

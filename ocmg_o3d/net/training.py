@@ -367,19 +367,19 @@ def _dilated(clouds, cfg) -> list:
 
 def _fine_tune_start(path, cfg) -> dict:
     """The network tensors of weights file ``path`` for fine-tuning as ``cfg``: the stored config may differ
-    from ``cfg`` only in the fields that leave the weights' meaning intact (``name``, ``patch_span``) and in
-    its scale selectors, whose tensors are left out."""
+    from ``cfg`` only in the fields that leave the tensors' shapes intact (``name``, ``patch_span``, the
+    hierarchy's neighbour counts ``hier_k``) and in its scale selectors, whose tensors are left out."""
     from dataclasses import replace
 
     from .checkpoint import load_weights
     from .network import SELECTOR_FIELDS, SELECTOR_PREFIXES
 
     net = load_weights(path)
-    same = replace(net.config, name=cfg.name, patch_span=cfg.patch_span,
+    same = replace(net.config, name=cfg.name, patch_span=cfg.patch_span, hier_k=cfg.hier_k,
                    **{f: getattr(cfg, f) for f in SELECTOR_FIELDS})
     if same != cfg:
         raise ValueError(f"{Path(path).name} holds config {net.config.name!r}, which differs from {cfg.name!r} "
-                         "in more than its name, patch_span and scale selectors")
+                         "in more than its name, patch_span, hier_k and scale selectors")
     return {k: v for k, v in net.state_dict().items() if not k.startswith(SELECTOR_PREFIXES)}
 
 
