@@ -516,9 +516,11 @@ def _parser() -> argparse.ArgumentParser:
     t = sub.add_parser("train", help="train OCMG-Net (resumable)")
     t.add_argument("--data", default="train", help="train | analytic | FOLDER[:split] | pcpnet:FOLDER:LIST")
     t.add_argument("--config", default="cpu-p2p-res",
-                   choices=["cpu-p2p-res", "cpu-p2p-res-noaug", "cpu-p2p-res-span", "cpu-p2p", "cpu", "paper"],
+                   choices=["cpu-p2p-res", "cpu-p2p-res-noaug", "cpu-p2p-res-span", "cpu-p2p-res-k10", "cpu-p2p",
+                            "cpu", "paper"],
                    help="cpu-p2p-res-noaug: ablation without the feature-space augmentation (one sign head); "
-                        "cpu-p2p-res-span: patches whose footprint follows the noise (patch_span 1.5)")
+                        "cpu-p2p-res-span: patches whose footprint follows the noise (patch_span 1.5); "
+                        "cpu-p2p-res-k10: 10 hierarchy neighbours, as mode 'auto' runs clean clouds")
     t.add_argument("--out", default="runs/cpu")
     t.add_argument("--steps", type=int, default=20_000)
     t.add_argument("--batch-size", type=int, default=64)

@@ -155,3 +155,16 @@ def test_meshlab_estimator_orients_a_sphere():
     if np.median(err) > 90:  # a global flip is allowed by the protocol
         err = 180.0 - err
     assert np.percentile(err, 99) < 10.0, f"99th percentile error {np.percentile(err, 99):.1f} deg (tolerance 10)"
+
+
+def test_train_offers_every_named_config():
+    """``ocmg-o3d train --config`` lists every configuration of ``CONFIGS`` (a new one was once missing)."""
+    from ocmg_o3d.cli import _parser
+    from ocmg_o3d.net.network import CONFIGS
+
+    import argparse
+
+    sub = next(a for a in _parser()._actions if isinstance(a, argparse._SubParsersAction))
+    train = sub.choices["train"]
+    config = next(a for a in train._actions if a.dest == "config")
+    assert set(config.choices) == set(CONFIGS), f"--config choices {sorted(config.choices)} vs {sorted(CONFIGS)}"
