@@ -75,7 +75,7 @@ MODES = {"auto": "auto", "fast": 1.0, "balanced": 0.5, "accurate": None}
 AUTO_MAX_NOISE = 0.06
 #: the neighbour counts of the hierarchy's layers that ``mode="auto"`` runs on quiet clouds (the model's own
 #: tensors: its edge MLPs are shared over the neighbours and max-pooled, so the count is free to change); one
-#: forward batch 0.6-0.7x the time of the shipped model's 16, 16, 8 (BENCHMARKS.md section 5)
+#: forward batch 0.6-0.8x the time of the shipped model's 16, 16, 8 (min and median of two runs, BENCHMARKS.md section 5)
 AUTO_HIER_K = (10, 10, 8)
 
 #: Query patches per forward pass. Small batches keep the per-edge features in cache: on this
@@ -225,9 +225,8 @@ def refine_normals_array(points, *, viewpoint=None, init=None, model=None, mode:
         :data:`AUTO_HIER_K` (fewer) neighbours in the hierarchy on a cloud
         (or tile) whose noise statistic is at most :data:`AUTO_MAX_NOISE`
         (clean clouds, uneven density included) and ``fast`` on noisier
-        ones. Each point's
-        normal is the rank-weighted mean of the predictions of all patches it
-        is kept in, its sign the weighted vote of those patches' sign
+        ones. Each point's normal is the rank-weighted mean of the
+        predictions of all patches it is kept in, its sign the weighted vote of those patches' sign
         decisions (relative to its initial normal). A one-normal-per-query
         model always runs every point. On clean clouds, uneven density
         included, the extra patches are worth their time (the test split's 69
