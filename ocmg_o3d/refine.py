@@ -75,7 +75,7 @@ MODES = {"auto": "auto", "fast": 1.0, "balanced": 0.5, "accurate": None}
 AUTO_MAX_NOISE = 0.06
 #: the neighbour counts of the hierarchy's layers that ``mode="auto"`` runs on quiet clouds (the model's own
 #: tensors: its edge MLPs are shared over the neighbours and max-pooled, so the count is free to change); one
-#: forward batch 0.6-0.8x the time of the shipped model's 16, 16, 8 (min and median of two runs, BENCHMARKS.md section 5)
+#: forward batch 0.6-0.8x the time of the shipped model's 16, 16, 8 (min, median; BENCHMARKS.md section 5)
 AUTO_HIER_K = (10, 10, 8)
 
 #: Query patches per forward pass. Small batches keep the per-edge features in cache: on this
