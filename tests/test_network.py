@@ -464,3 +464,29 @@ def test_validation_in_chunks_equals_one_pass(monkeypatch, cfg):
     for k in whole:
         assert abs(chunked[k] - whole[k]) < 1e-6, f"{k}: {chunked[k]:.8f} in chunks vs {whole[k]:.8f} in one pass"
     assert net.training, "validation left the network in eval mode"
+
+
+def test_validation_by_cloud_gives_each_clouds_errors_of_the_same_queries():
+    """``by_cloud`` maps each cloud's name to its query errors; pooled, they give the totals, and the totals are
+    those of a run without it (scripts/validate_models.py's per-variant rows rest on this)."""
+    from dataclasses import replace
+
+    from ocmg_o3d.eval.metrics import rmse
+    from ocmg_o3d.net import training
+
+    torch.manual_seed(0)
+    net = OCMGNet(TINY)
+    _, a = _cloud(n=1500, variant="clean")
+    _, b = _cloud(n=1500, variant="med")
+    clouds = [replace(a, name="torus/clean"), replace(b, name="torus/med")]
+    settings = training.TrainSettings(val_queries=60)
+    plain = training._validate(net, clouds, settings, "cpu")
+    rich = training._validate(net, clouds, settings, "cpu", by_cloud=True)
+    assert list(rich["by_cloud"]) == ["torus/clean", "torus/med"]
+    for k in ("net_u", "net_o", "init_u", "init_o"):
+        assert all(len(v[k]) == 60 for v in rich["by_cloud"].values()), f"{k}: not 60 errors per cloud"
+        pooled = rmse(np.concatenate([v[k] for v in rich["by_cloud"].values()]))
+        assert abs(pooled - plain[f"val_rmse_{k}"]) < 1e-9, f"{k}: pooled {pooled:.8f} vs {plain[f'val_rmse_{k}']:.8f}"
+        assert rich[f"val_rmse_{k}"] == plain[f"val_rmse_{k}"]
+    med, clean = (rmse(rich["by_cloud"][n]["init_u"]) for n in ("torus/med", "torus/clean"))
+    assert med > clean, f"med cloud's initial normals ({med:.2f} deg) not worse than the clean one's ({clean:.2f})"

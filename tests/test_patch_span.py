@@ -155,6 +155,11 @@ def test_selectors_are_attached_unchanged_to_a_fine_tuned_network(tmp_path):
     shipped = load_weights(ship_run(folder, tmp_path / "dest", selectors_from=str(src)))
     assert shipped.config == full.config and shipped.scan_scale_selector is not None
     assert "--selectors-from" in (tmp_path / "dest" / "README.md").read_text()
+    k10 = tmp_path / "k10.safetensors"  # a run with fewer hierarchy neighbours keeps them (same tensors)
+    save_weights(OCMGNet(replace(CPU_P2P_RES, name="k10", hier_k=(10, 10, 8))), k10)
+    attach_selectors(k10, src, tmp_path / "k10s.safetensors")
+    got10 = load_weights(tmp_path / "k10s.safetensors")
+    assert got10.config == replace(full.config, name="k10", hier_k=(10, 10, 8)), got10.config
     with pytest.raises(ValueError, match="has no scale selector"):
         attach_selectors(run, run, tmp_path / "x.safetensors")
     other = tmp_path / "other.safetensors"

@@ -40,7 +40,8 @@ def attach_selectors(weights: str | Path, source: str | Path, out: str | Path) -
         A weights file (``.safetensors`` with its ``.sha256``) whose network is kept.
     source : str or Path
         A weights file or shipped model name whose ``scale_selector`` (and ``scan_scale_selector``, if any)
-        are copied. Its network must have the same config up to ``name`` and ``patch_span``.
+        are copied. Its network must have the same config up to ``name``, ``patch_span`` and ``hier_k`` (the
+        run's are kept: none of them changes the tensors).
     out : str or Path
         The ``.safetensors`` to write (with ``.json`` and ``.sha256``); may be ``source`` itself.
 
@@ -62,10 +63,10 @@ def attach_selectors(weights: str | Path, source: str | Path, out: str | Path) -
         raise ValueError(f"{src_path.name} has no scale selector to attach")
     if net.scale_selector is not None:
         raise ValueError(f"{Path(weights).name} already has a scale selector")
-    if replace(sel.config, name=net.config.name, patch_span=net.config.patch_span,
+    if replace(sel.config, name=net.config.name, patch_span=net.config.patch_span, hier_k=net.config.hier_k,
                **{f: getattr(net.config, f) for f in fields}) != net.config:
         raise ValueError(f"the networks of {Path(weights).name} ({net.config.name!r}) and {src_path.name} "
-                         f"({sel.config.name!r}) differ in more than their name and patch_span")
+                         f"({sel.config.name!r}) differ in more than their name, patch_span and hier_k")
     new = OCMGNet(replace(net.config, **{f: getattr(sel.config, f) for f in fields}))
     state = {k: v for k, v in sel.state_dict().items() if k.startswith(SELECTOR_PREFIXES)}
     state.update(net.state_dict())

@@ -391,10 +391,12 @@ def _lr_lambda(total: int):
 _VAL_CHUNK = 50
 
 
-def _validate(net, clouds, settings: TrainSettings, device) -> dict:
+def _validate(net, clouds, settings: TrainSettings, device, *, by_cloud: bool = False) -> dict:
     """Unoriented / oriented RMSE of the network and of the initial normals on fixed queries.
 
-    ``clouds`` carry the patch dilation of ``net.config`` (:func:`_dilated`; :func:`train` applies it once)."""
+    ``clouds`` carry the patch dilation of ``net.config`` (:func:`_dilated`; :func:`train` applies it once).
+    With ``by_cloud``, also ``"by_cloud"``: each cloud's name mapped to its angle errors (degrees) by key
+    (``net_u``, ``net_o``, ``init_u``, ``init_o``), for RMSEs over any group of clouds."""
     import torch
 
     from ..eval.metrics import angle_errors, rmse
@@ -424,7 +426,10 @@ def _validate(net, clouds, settings: TrainSettings, device) -> dict:
             ang["init_u"].append(angle_errors(ini, t, oriented=False))
             ang["init_o"].append(angle_errors(ini, t, oriented=True))
     net.train()
-    return {f"val_rmse_{k}": rmse(np.concatenate(v)) for k, v in ang.items()}
+    out = {f"val_rmse_{k}": rmse(np.concatenate(v)) for k, v in ang.items()}
+    if by_cloud:
+        out["by_cloud"] = {c.name: {k: v[i] for k, v in ang.items()} for i, c in enumerate(clouds)}
+    return out
 
 
 def train(clouds, out_dir, settings: TrainSettings, *, val_clouds=(), resume: bool = False,
