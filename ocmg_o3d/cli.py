@@ -520,7 +520,7 @@ def _parser() -> argparse.ArgumentParser:
                             "cpu", "paper"],
                    help="cpu-p2p-res-noaug: ablation without the feature-space augmentation (one sign head); "
                         "cpu-p2p-res-span: patches whose footprint follows the noise (patch_span 1.5); "
-                        "cpu-p2p-res-k10: 10 hierarchy neighbours, as mode 'auto' runs clean clouds")
+                        "cpu-p2p-res-k10: 10 hierarchy neighbours, as mode 'auto' first ran clean clouds")
     t.add_argument("--out", default="runs/cpu")
     t.add_argument("--steps", type=int, default=20_000)
     t.add_argument("--batch-size", type=int, default=64)

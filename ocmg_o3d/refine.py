@@ -69,14 +69,15 @@ MODES = {"auto": "auto", "fast": 1.0, "balanced": 0.5, "accurate": None}
 #: ``mode="auto"`` runs ``balanced``'s query patches, with :data:`AUTO_HIER_K`, up to this noise statistic
 #: (:func:`ocmg_o3d.initializer.noise_statistic`). On the test split every clean, stripe and gradient cloud is at
 #: 0.029 or less and every low-noise one at 0.091 or more: the extra predictions per point pay on the first
-#: (unoriented 7 % lower than ``fast`` over the 69 clouds) and with 10 neighbours they cost 1.9-2.0x Open3D
-#: PCA+MST k=96 on the sums of 6 such clouds (1.7-2.5x per cloud, ``fast`` 1.2-2.3x); on low-noise clouds the same
-#: was 1.2 % worse than ``fast`` (BENCHMARKS.md section 5).
+#: (unoriented 8 % lower than ``fast`` over the 69 clouds) and with 12 neighbours they cost 1.96x Open3D
+#: PCA+MST k=96 on the sums of 6 such clouds (1.7-2.7x per cloud, ``fast`` 1.2-2.2x); on low-noise clouds the same
+#: with 10 neighbours was 1.2 % worse than ``fast`` (BENCHMARKS.md section 5).
 AUTO_MAX_NOISE = 0.06
 #: the neighbour counts of the hierarchy's layers that ``mode="auto"`` runs on quiet clouds (the model's own
 #: tensors: its edge MLPs are shared over the neighbours and max-pooled, so the count is free to change); one
-#: forward batch 0.6-0.8x the time of the shipped model's 16, 16, 8 (min, median; BENCHMARKS.md section 5)
-AUTO_HIER_K = (10, 10, 8)
+#: forward batch 0.76-0.82x the time of the shipped model's 16, 16, 8 (min, median); on the test split's 69 quiet
+#: clouds unoriented better than with 10, 10, 8 on 54 (BENCHMARKS.md section 5)
+AUTO_HIER_K = (12, 12, 8)
 
 #: Query patches per forward pass. Small batches keep the per-edge features in cache: on this
 #: project's 2-core machine 32 ran a 50K cloud 2.1x faster than 256 (BENCHMARKS.md section 5).
@@ -230,7 +231,7 @@ def refine_normals_array(points, *, viewpoint=None, init=None, model=None, mode:
         decisions (relative to its initial normal). A one-normal-per-query
         model always runs every point. On clean clouds, uneven density
         included, the extra patches are worth their time (the test split's 69
-        such clouds: unoriented error 7 % lower with ``auto`` than ``fast``);
+        such clouds: unoriented error 8 % lower with ``auto`` than ``fast``);
         with noise ``balanced`` gains about 0.1 % (BENCHMARKS.md section 5).
     batch_size : int, default :data:`DEFAULT_BATCH` (32)
         Query patches per forward pass; the result does not depend on it

@@ -163,9 +163,10 @@ CPU_P2P_RES_NOAUG = replace(CPU_P2P_RES, name="cpu-p2p-res-noaug", sign_augment=
 #: of the nearest points; the plain patch on clean, low-noise and variable-density clouds).
 CPU_P2P_RES_SPAN = replace(CPU_P2P_RES, name="cpu-p2p-res-span", patch_span=1.5)
 
-#: :data:`CPU_P2P_RES` with 10 neighbours in the hierarchy's first two layers, as ``mode="auto"`` runs the shipped
-#: tensors on clean clouds (:data:`ocmg_o3d.refine.AUTO_HIER_K`; ``hier_k`` only sets how many neighbours the shared
-#: edge MLPs are max-pooled over, not the tensors): for fine-tuning the shipped network as it runs there.
+#: :data:`CPU_P2P_RES` with 10 neighbours in the hierarchy's first two layers, as ``mode="auto"`` first ran the
+#: shipped tensors on clean clouds (:data:`ocmg_o3d.refine.AUTO_HIER_K`, now 12; ``hier_k`` only sets how many
+#: neighbours the shared edge MLPs are max-pooled over, not the tensors): for fine-tuning the shipped network as it
+#: ran there (``checkpoints/k10-ft``: better on validation, not on the test split; BENCHMARKS.md section 5).
 CPU_P2P_RES_K10 = replace(CPU_P2P_RES, name="cpu-p2p-res-k10", hier_k=(10, 10, 8))
 
 #: Configurations by name (``ocmg-o3d train --config``).
