@@ -232,7 +232,8 @@ def refine_normals_array(points, *, viewpoint=None, init=None, model=None, mode:
         model always runs every point. On clean clouds, uneven density
         included, the extra patches are worth their time (the test split's 69
         such clouds: unoriented error 8 % lower with ``auto`` than ``fast``);
-        with noise ``balanced`` gains about 0.1 % (BENCHMARKS.md section 5).
+        on two med-noise clouds ``balanced`` moved it by under 0.1 % either
+        way, on the low-noise ones it was worse (BENCHMARKS.md section 5).
     batch_size : int, default :data:`DEFAULT_BATCH` (32)
         Query patches per forward pass; the result does not depend on it
         beyond float rounding (< 1e-5 degrees measured).
