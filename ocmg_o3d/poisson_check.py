@@ -25,8 +25,9 @@ refined directions make a better surface than the initial ones. That check
 uses a coarser octree and one iteration, and no sign repair follows it.
 
 Most clouds have nothing to fix: when the first surface, the one the given
-normals make, agrees with every sample point, the iterations are skipped and
-the check costs one Poisson solve (BENCHMARKS.md section 4g).
+normals make, agrees with all but a few sample points (fewer than
+:data:`MIN_AGAINST`), the iterations are skipped and the check costs one
+Poisson solve (BENCHMARKS.md sections 4g and 5).
 """
 
 from __future__ import annotations
@@ -42,6 +43,11 @@ N_SAMPLE = 20_000
 DEPTH = 8
 MAX_ITER = 4
 MIN_VOTE = 0.3
+#: the iterations start only when at least this many sample points' normals vote below ``-MIN_VOTE`` against the
+#: first surface (on the train split the 6 clouds with 1-4 such points of 20,000 came out the same without the
+#: iterations, whose two to four more solves cost 9-13 s there; the two with 6 lost 0.16 and 0.44 deg oriented
+#: without them: BENCHMARKS.md section 5)
+MIN_AGAINST = 5
 #: the refiner's check of its own output on noisy closed clouds (where the initialiser's check is gated off):
 #: a coarser surface, one iteration, no sign repair after it (on the train split's 56 med / high clouds: mean
 #: oriented RMSE 26.73 -> 25.91, none worse than the refiner alone by more than 0.17 deg; BENCHMARKS.md 4j)
@@ -144,13 +150,15 @@ def converged_step(old: np.ndarray, new: np.ndarray, tol_deg: float) -> bool:
 
 
 def poisson_votes(points: np.ndarray, normals: np.ndarray, *, n_sample: int = N_SAMPLE, depth: int = DEPTH,
-                  max_iter: int = MAX_ITER, min_vote: float = MIN_VOTE, seed: int = 0, tree=None) -> np.ndarray:
+                  max_iter: int = MAX_ITER, min_vote: float = MIN_VOTE, seed: int = 0, tree=None,
+                  iter_depth: int | None = None, min_against: int = MIN_AGAINST) -> np.ndarray:
     """Each point's agreement with a Poisson surface fitted from the normals (see the module docstring).
 
-    The first surface is the one the given normals make. When no sample point's vote against it is below
-    ``-min_vote`` the normals agree with their own surface: no further iteration runs, and the votes are
-    taken against that surface (on the train split, all 80 of 112 clouds that stopped there were clouds the
-    full iterations changed nothing on: BENCHMARKS.md section 4g).
+    The first surface is the one the given normals make. When fewer than ``min_against`` sample points'
+    votes against it are below ``-min_vote`` the normals agree with their own surface: no further iteration
+    runs, and the votes are taken against that surface (on the train split, all 80 of 112 clouds where no
+    sample point's vote was below it were clouds the full iterations changed nothing on, and the 6 with 1-4
+    such points came out the same without them: BENCHMARKS.md sections 4g and 5).
 
     Parameters
     ----------
@@ -170,6 +178,13 @@ def poisson_votes(points: np.ndarray, normals: np.ndarray, *, n_sample: int = N_
         Seeds the sample.
     tree : scipy.spatial.cKDTree, optional
         Over ``points``, if already built.
+    iter_depth : int, optional
+        Octree depth of the iterations after the first solve; default ``depth``. The first surface (the early
+        stop's) and the last (the votes') are solved at ``depth``. (Shallower iterations were measured and not
+        taken: BENCHMARKS.md section 5.)
+    min_against : int, default :data:`MIN_AGAINST`
+        Sample points whose vote against the first surface is below ``-min_vote`` that it takes to iterate;
+        1 iterates on any such point.
 
     Returns
     -------
@@ -186,11 +201,13 @@ def poisson_votes(points: np.ndarray, normals: np.ndarray, *, n_sample: int = N_
     q, centre, scale = unit_frame(p)  # the frame ipsr_normals works in: the same arithmetic as its first step
     v, f, first = surface_step(q, given, cKDTree(q), depth=int(depth))
     v = v * scale + centre
-    if first is not None and int(max_iter) > 0 and np.einsum("ij,ij->i", first, given).min() < -float(min_vote):
+    against = 0 if first is None else np.count_nonzero(np.einsum("ij,ij->i", first, given) < -float(min_vote))
+    if int(max_iter) > 0 and against >= max(1, int(min_against)):
         # what ipsr_normals(max_iter=max_iter) from the given normals does, its first iteration reused
         fitted = first
         if int(max_iter) > 1 and not converged_step(given, first, TOL_DEG):
-            fitted = ipsr_normals(p, init=first, max_iter=int(max_iter) - 1, depth=int(depth))
+            fitted = ipsr_normals(p, init=first, max_iter=int(max_iter) - 1,
+                                  depth=int(depth if iter_depth is None else iter_depth))
         v, f = poisson_mesh(p, fitted, depth=depth)
     acc = face_normals_at_points(v, f, cKDTree(points) if tree is None else tree, n)
     length = np.linalg.norm(acc, axis=1)
@@ -207,7 +224,8 @@ def poisson_signs(points: np.ndarray, normals: np.ndarray, *, min_vote: float = 
     min_vote : float, default :data:`MIN_VOTE`
         In [0, 1); larger reverses fewer, surer points.
     **kw
-        Passed to :func:`poisson_votes` (``n_sample``, ``depth``, ``max_iter``, ``seed``, ``tree``).
+        Passed to :func:`poisson_votes` (``n_sample``, ``depth``, ``max_iter``, ``seed``, ``tree``, ``iter_depth``,
+        ``min_against``).
 
     Returns
     -------
@@ -239,5 +257,6 @@ def refined_signs(points: np.ndarray, normals: np.ndarray, *, seed: int = 0) -> 
         The votes (cosines in [-1, 1], 0 where no face chose the point).
     """
     q = unit_frame(points)[0]
-    votes = poisson_votes(q, normals, depth=REFINED_DEPTH, max_iter=REFINED_MAX_ITER, seed=seed)
+    # (any point against the first surface solves again, as this check was calibrated in section 4j)
+    votes = poisson_votes(q, normals, depth=REFINED_DEPTH, max_iter=REFINED_MAX_ITER, seed=seed, min_against=1)
     return np.where(votes < -MIN_VOTE, -1.0, 1.0), votes

@@ -90,8 +90,9 @@ def main(argv=None) -> int:
             for n_sample, depth, iters in settings:
                 key = f"{n_sample}/{depth}/{iters}"
                 t0 = time.perf_counter()
+                # min_against=1: any point against the first surface solves again, as when section 4j ran this
                 signed = refined * poisson_signs(q, refined, n_sample=n_sample, depth=depth, max_iter=iters,
-                                                 seed=a.seed, tree=tree)[:, None]
+                                                 seed=a.seed, tree=tree, min_against=1)[:, None]
                 row[key + " s"] = time.perf_counter() - t0
                 row[key] = metrics.score(signed, s).rmse_o
                 if a.repair:

@@ -73,6 +73,26 @@ def test_iterations_run_only_when_the_first_surface_disagrees(monkeypatch, rever
         f"{len(solves)} Poisson solves (need {expect}) with {'a reversed cap' if reversed_cap else 'true normals'}"
 
 
+@pytest.mark.parametrize("min_against,expect_solves", [(1, "more than 1"), (poisson_check.MIN_AGAINST, "1")])
+def test_a_few_points_against_the_first_surface_are_reversed_without_iterating(monkeypatch, min_against,
+                                                                               expect_solves):
+    # three isolated reversed points of a sphere, every point in the sample: below MIN_AGAINST the votes are
+    # taken against the first surface (one solve), and that surface already turns those points back
+    solves = []
+    real = poisson_check.poisson_mesh
+    monkeypatch.setattr(poisson_check, "poisson_mesh", lambda *a, **kw: solves.append(1) or real(*a, **kw))
+    p, truth = sphere_points(4000, np.random.default_rng(7))
+    bad = np.array([10, 1500, 3000])
+    given = truth.copy()
+    given[bad] *= -1.0
+    signs = poisson_check.poisson_signs(p, given, n_sample=len(p), depth=7, min_against=min_against)
+    assert (len(solves) > 1) if expect_solves != "1" else (len(solves) == 1), \
+        f"{len(solves)} Poisson solves (need {expect_solves}) with min_against={min_against}"
+    good = np.setdiff1d(np.arange(len(p)), bad)
+    assert (signs[bad] == -1).all(), f"reversed points' signs {signs[bad]} (need all -1)"
+    assert (signs[good] == 1).all(), f"{int((signs[good] == -1).sum())} correct points reversed (need 0)"
+
+
 def test_same_seed_same_votes():
     p, truth, _ = _shell(np.random.default_rng(2), n=6000)
     given = np.where((p[:, 2] > 0.7)[:, None], -truth, truth)
