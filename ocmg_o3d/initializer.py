@@ -44,8 +44,10 @@ Pipeline, all in float64 on a recentred, unit-diagonal copy of the points:
 8. Poisson sign check (``poisson_signs=True``, the default;
    :mod:`ocmg_o3d.poisson_check`), on clouds whose noise statistic is at most
    0.28 and whose components all enclose a volume: the Poisson surface of a
-   20,000-point sample with these normals; where it disagrees with some sample
-   point, up to four iPSR iterations from there give a closed surface
+   20,000-point sample with these normals; where it disagrees firmly with 5 or
+   more sample points (:data:`ocmg_o3d.poisson_check.MIN_AGAINST`; with fewer
+   the votes are taken against that surface), up to four iPSR iterations from
+   there give a closed surface
    oriented by the majority; points whose normal disagrees firmly with it are
    reversed, the sign repair (step 7) runs again to spread those fixes over
    their regions, and each component is made to point outward again.
@@ -560,8 +562,9 @@ def estimate_initial_normals(points, *, viewpoint=None, k: int | None = None, k_
         from their rim); mainly regions the MST reversed behind thin walls.
         Applied only when every component encloses a volume and the noise
         statistic is at most 0.28. Cost per 100K points on 2 cores: 1.3-3 s
-        where the first surface agrees with the normals (most clouds),
-        6.5-11 s where it iterates (BENCHMARKS.md sections 4f, 4g).
+        where the first surface agrees with all but at most 4 sample points
+        (most clouds), 6.5-11 s where it iterates (BENCHMARKS.md sections 4f,
+        4g, 5).
         ``False`` gives the initialiser before the check.
     seed : int, default 0
         A non-negative integer. Seeds the query sample of the noise statistic, the jitter of the
