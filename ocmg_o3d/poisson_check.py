@@ -35,6 +35,7 @@ from __future__ import annotations
 import numpy as np
 
 __all__ = ["poisson_votes", "poisson_signs", "refined_signs", "face_normals_at_points", "poisson_mesh", "surface_step",
+           "count_against",
            "converged_step", "unit_frame"]
 
 #: subsample the Poisson iterations run on, their octree depth and number, and the vote below which a
@@ -149,6 +150,15 @@ def converged_step(old: np.ndarray, new: np.ndarray, tol_deg: float) -> bool:
     return bool(np.sort(change)[-top:].mean() < tol_deg)
 
 
+def count_against(fitted: np.ndarray, given: np.ndarray, min_vote: float = MIN_VOTE) -> int:
+    """How many rows of ``given`` a surface's normals ``fitted`` contradict firmly (cosine below ``-min_vote``).
+
+    Both ``(M, 3)`` float64 unit normals at the same points; with the first surface's normals this is what starts
+    :func:`poisson_votes`' iterations (at least ``min_against`` of them).
+    """
+    return int(np.count_nonzero(np.einsum("ij,ij->i", fitted, given) < -float(min_vote)))
+
+
 def poisson_votes(points: np.ndarray, normals: np.ndarray, *, n_sample: int = N_SAMPLE, depth: int = DEPTH,
                   max_iter: int = MAX_ITER, min_vote: float = MIN_VOTE, seed: int = 0, tree=None,
                   iter_depth: int | None = None, min_against: int = MIN_AGAINST) -> np.ndarray:
@@ -201,7 +211,7 @@ def poisson_votes(points: np.ndarray, normals: np.ndarray, *, n_sample: int = N_
     q, centre, scale = unit_frame(p)  # the frame ipsr_normals works in: the same arithmetic as its first step
     v, f, first = surface_step(q, given, cKDTree(q), depth=int(depth))
     v = v * scale + centre
-    against = 0 if first is None else np.count_nonzero(np.einsum("ij,ij->i", first, given) < -float(min_vote))
+    against = 0 if first is None else count_against(first, given, min_vote)
     if int(max_iter) > 0 and against >= max(1, int(min_against)):
         # what ipsr_normals(max_iter=max_iter) from the given normals does, its first iteration reused
         fitted = first

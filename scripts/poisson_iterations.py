@@ -41,8 +41,6 @@ def _run_shape(shape, variants, configs, n_points, seed):
     from ocmg_o3d.eval import metrics, protocol
     from ocmg_o3d.initializer import estimate_initial_normals
 
-    import numpy as np
-
     solve, signs, step = poisson_check.poisson_mesh, poisson_check.poisson_signs, poisson_check.surface_step
     counts = {"solves": 0, "check_s": 0.0, "against_first": None}
 
@@ -54,8 +52,7 @@ def _run_shape(shape, variants, configs, n_points, seed):
         out = step(q, given, *args, **kw)
         if counts["against_first"] is None and out[2] is not None:
             # sample points whose normal the first surface contradicts firmly: what starts the iterations
-            counts["against_first"] = int(np.count_nonzero(
-                np.einsum("ij,ij->i", out[2], given) < -poisson_check.MIN_VOTE))
+            counts["against_first"] = poisson_check.count_against(out[2], given)
         return out
 
     rows = []
@@ -102,7 +99,8 @@ def main(argv=None) -> int:
     ap.add_argument("--names", default="", help="comma-separated shape names (default: all of --shapes)")
     ap.add_argument("--variants", default="clean,low,stripe,gradient")
     ap.add_argument("--configs", default="d8i4,d7i4,d6i4,d8i2",
-                    help="comma-separated dDiI: iterations at depth D, at most I of them; the first is the reference")
+                    help="comma-separated dDiI[tT]: iterations at depth D, at most I of them, from T sample points "
+                         "against the first surface (default MIN_AGAINST); the first config is the reference")
     ap.add_argument("--points", type=int, default=100_000)
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--jobs", type=int, default=1)
@@ -138,8 +136,9 @@ def main(argv=None) -> int:
     for c in configs:
         cr = {(r["shape"], r["variant"]): r for r in rows if r["config"] == c}
         d = np.array([cr[k]["rmse_o"] - ref[k]["rmse_o"] for k in iterating])
+        it_mean = f"{np.mean([cr[k]['rmse_o'] for k in iterating]):.3f}" if iterating else "-"
         print(f"| {c} | {np.mean([r['rmse_o'] for r in cr.values()]):.3f} | "
-              f"{np.mean([cr[k]['rmse_o'] for k in iterating]):.3f} | {int((d > 0.1).sum())} / {int((d < -0.1).sum())} | "
+              f"{it_mean} | {int((d > 0.1).sum())} / {int((d < -0.1).sum())} | "
               f"{sum(cr[k]['solves'] for k in iterating)} | {sum(cr[k]['check_s'] for k in iterating):.1f} |")
     return 0
 

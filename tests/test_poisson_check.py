@@ -73,9 +73,8 @@ def test_iterations_run_only_when_the_first_surface_disagrees(monkeypatch, rever
         f"{len(solves)} Poisson solves (need {expect}) with {'a reversed cap' if reversed_cap else 'true normals'}"
 
 
-@pytest.mark.parametrize("min_against,expect_solves", [(1, "more than 1"), (poisson_check.MIN_AGAINST, "1")])
-def test_a_few_points_against_the_first_surface_are_reversed_without_iterating(monkeypatch, min_against,
-                                                                               expect_solves):
+@pytest.mark.parametrize("min_against,iterates", [(1, True), (poisson_check.MIN_AGAINST, False)])
+def test_a_few_points_against_the_first_surface_are_reversed_without_iterating(monkeypatch, min_against, iterates):
     # three isolated reversed points of a sphere, every point in the sample: below MIN_AGAINST the votes are
     # taken against the first surface (one solve), and that surface already turns those points back
     solves = []
@@ -86,8 +85,8 @@ def test_a_few_points_against_the_first_surface_are_reversed_without_iterating(m
     given = truth.copy()
     given[bad] *= -1.0
     signs = poisson_check.poisson_signs(p, given, n_sample=len(p), depth=7, min_against=min_against)
-    assert (len(solves) > 1) if expect_solves != "1" else (len(solves) == 1), \
-        f"{len(solves)} Poisson solves (need {expect_solves}) with min_against={min_against}"
+    assert (len(solves) > 1) == iterates and len(solves) >= 1, \
+        f"{len(solves)} Poisson solves (need {'more than 1' if iterates else '1'}) with min_against={min_against}"
     good = np.setdiff1d(np.arange(len(p)), bad)
     assert (signs[bad] == -1).all(), f"reversed points' signs {signs[bad]} (need all -1)"
     assert (signs[good] == 1).all(), f"{int((signs[good] == -1).sum())} correct points reversed (need 0)"
