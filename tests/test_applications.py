@@ -168,3 +168,37 @@ def test_headless_render_in_subprocess(tmp_path):
     assert a.reshape(-1, 3).std(axis=0).max() > 10, "image is blank"
     diff = np.abs(a.astype(int) - b.astype(int)).mean()
     assert diff > 5, f"two opposite normal fields render almost alike (mean abs diff {diff:.2f})"
+
+
+def test_headless_mesh_render_is_shaded(tmp_path):
+    """A Poisson-sized sphere mesh renders headless (the lit shader stalled on llvmpipe, so the shading is
+    computed on the CPU): the silhouette is round, and the sphere's centre, facing the camera, is brighter than
+    its rim, lit at a grazing angle."""
+    import subprocess
+    import sys
+    import textwrap
+
+    code = textwrap.dedent(f"""
+        import numpy as np, open3d as o3d
+        from ocmg_o3d.apps.gallery import Renderer
+        m = o3d.geometry.TriangleMesh.create_sphere(1.0, resolution=120)
+        r = Renderer(200, 200)
+        np.save(r"{tmp_path / 'm.npy'}", r.mesh(m, view=(0.0, -1.0, 0.0)))
+    """)
+    res = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=300)
+    assert res.returncode == 0, res.stderr[-3000:]
+    im = np.load(tmp_path / "m.npy").astype(float)
+    assert im.shape == (200, 200, 3)
+    lum = im.mean(axis=2)
+    inside = lum < 250  # the background is white
+    share = inside.mean()
+    # the sphere of radius 1 seen from 2.6 half-diagonals (4.50) with a 45 deg field of view: a disc of radius
+    # 1 / sqrt(4.50^2 - 1) / tan(22.5 deg) = 55 px, 0.237 of the image (0.248 with the points' 1.25 px overhang)
+    assert 0.22 < share < 0.28, f"the sphere covers {share:.3f} of the image, not about 0.24"
+    rows, cols = np.nonzero(inside)
+    cy, cx = rows.mean(), cols.mean()
+    assert abs(cy - 100) < 5 and abs(cx - 100) < 5, f"the sphere is centred at ({cy:.1f}, {cx:.1f})"
+    radius = np.sqrt(share * lum.size / np.pi)
+    centre = lum[int(cy) - 3:int(cy) + 4, int(cx) - 3:int(cx) + 4].mean()
+    rim = lum[int(cy), int(cx + 0.92 * radius)]
+    assert centre > rim + 40, f"the centre ({centre:.0f}) is not brighter than the rim ({rim:.0f})"

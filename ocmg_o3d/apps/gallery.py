@@ -40,6 +40,8 @@ class Renderer:
         self._o3d = o3d
         self._r = o3d.visualization.rendering.OffscreenRenderer(int(width), int(height))
         self._r.scene.set_background([1.0, 1.0, 1.0, 1.0])
+        # no tone mapping: the colours given (normal maps, error scales, the CPU shading) are the colours drawn
+        self._r.scene.view.set_post_processing(False)
 
     def _camera(self, pts: np.ndarray, view, eye=None, up=None) -> None:
         centre = (pts.min(axis=0) + pts.max(axis=0)) / 2.0
@@ -69,15 +71,23 @@ class Renderer:
         mat.shader, mat.point_size = "defaultUnlit", float(point_size)
         return self._draw(pc, mat, pts, view, eye, up)
 
-    def mesh(self, mesh, *, view=(1.0, -1.2, 0.8), color=(0.75, 0.78, 0.85), eye=None, up=None) -> np.ndarray:
-        """Render a lit triangle mesh; returns an ``(H, W, 3) uint8`` image (``eye``, ``up`` as :meth:`cloud`)."""
-        o3d = self._o3d
-        m = o3d.geometry.TriangleMesh(mesh)
-        m.compute_vertex_normals()
-        m.paint_uniform_color(list(color))
-        mat = o3d.visualization.rendering.MaterialRecord()
-        mat.shader = "defaultLit"
-        return self._draw(m, mat, np.asarray(m.vertices), view, eye, up)
+    def mesh(self, mesh, *, view=(1.0, -1.2, 0.8), color=(0.75, 0.78, 0.85), eye=None, up=None,
+             point_size: float = 2.5) -> np.ndarray:
+        """Render a triangle mesh as its vertices shaded by a headlight; returns an ``(H, W, 3) uint8`` image
+        (``eye``, ``up`` as :meth:`cloud`).
+
+        The shading is computed here (:func:`_shaded`, Lambert from the camera's direction) and the vertices are
+        drawn as ``point_size`` pixel points with the unlit point shader, dense enough on Poisson meshes to read
+        as a surface. Triangles are not drawn: on llvmpipe the OffscreenRenderer's mesh shaders, lit and unlit,
+        stalled at full CPU in ``render_to_image`` on the gallery's Poisson meshes after other geometry had been
+        drawn (2026-12-24: ``cube_analytic_sharp``, low noise, 50K points, more than a minute, reproducibly in
+        some scripts and not in others); its point shader never did.
+        """
+        m = self._o3d.geometry.TriangleMesh(mesh)
+        verts = np.asarray(m.vertices)
+        centre = (verts.min(axis=0) + verts.max(axis=0)) / 2.0
+        light = (np.asarray(eye, dtype=np.float64) - centre) if eye is not None else np.asarray(view, dtype=np.float64)
+        return self.cloud(verts, _shaded(m, light, color=color), view=view, point_size=point_size, eye=eye, up=up)
 
     def _draw(self, geom, mat, pts, view, eye=None, up=None) -> np.ndarray:
         scene = self._r.scene
@@ -157,7 +167,7 @@ def render_gallery(out_dir, *, shapes=("cube_analytic_smooth", "torus_analytic")
         written.append(path)
         path = out / f"{name}_{noise}_poisson.png"
         _panel([r.mesh(m) for m in meshes.values()], [f"Poisson from {k}" for k in meshes], path,
-               f"{name}, {noise} noise: Poisson surfaces (depth 7)")
+               f"{name}, {noise} noise: Poisson surfaces (depth 7; dark: inside out)")
         written.append(path)
         col = normal_colors(normals["ocmg_o3d refined"])
         path = out / f"{name}_{noise}_denoise.png"
@@ -174,8 +184,9 @@ def facing_colors(normals: np.ndarray, points: np.ndarray, sensor) -> np.ndarray
     return np.where(away[:, None], [0.85, 0.05, 0.05], [0.35, 0.45, 0.6])
 
 
-def _shaded(mesh, light) -> np.ndarray:
-    """Vertex colours of ``mesh`` lit by a directional ``light`` (Lambert, two-sided ambient)."""
+def _shaded(mesh, light, *, color=(0.75, 0.78, 0.85)) -> np.ndarray:
+    """``(V, 3)`` vertex colours of ``mesh``: ``color`` lit by a directional ``light`` (the direction toward it;
+    Lambert, one-sided, 0.2 ambient: a surface turned inside out, its vertex normals away from the light, is dark)."""
     import open3d as o3d
 
     m = o3d.geometry.TriangleMesh(mesh)
@@ -184,7 +195,7 @@ def _shaded(mesh, light) -> np.ndarray:
     d = np.asarray(light, dtype=np.float64)
     d = d / (np.linalg.norm(d) or 1.0)
     lam = np.clip(n @ d, 0.0, 1.0)
-    return np.clip(np.array([0.75, 0.78, 0.85])[None, :] * (0.2 + 0.8 * lam)[:, None], 0, 1)
+    return np.clip(np.asarray(color, dtype=np.float64)[None, :] * (0.2 + 0.8 * lam)[:, None], 0, 1)
 
 
 def render_scan_gallery(scan, out_dir, *, n_points: int = 100_000, seed: int = 0, model=None,
@@ -247,11 +258,8 @@ def render_scan_gallery(scan, out_dir, *, n_points: int = 100_000, seed: int = 0
            path, f"{scan.name}: red = normal facing away from the sensor")
     written.append(path)
     path = out / f"{stem}_poisson.png"
-    # the meshes are drawn as their shaded vertices: the OffscreenRenderer's lit mesh shader stalled on these
-    # scene meshes (as on the torus before, see the README), its unlit point shader does not
-    light = (eye if eye is not None else centre + np.asarray(cam["view"], dtype=np.float64)) - centre
-    _panel([r.cloud(np.asarray(m.vertices), _shaded(m, light), point_size=2.5, **cam) for m in meshes.values()],
+    _panel([r.mesh(m, **cam) for m in meshes.values()],
            [f"Poisson from {k}\n{len(m.triangles)} triangles" for k, m in meshes.items()], path,
-           f"{scan.name}: Poisson surfaces (depth {depth}), vertices shaded by a headlight")
+           f"{scan.name}: Poisson surfaces (depth {depth}), shaded by a headlight (dark: inside out)")
     written.append(path)
     return written
