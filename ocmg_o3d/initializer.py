@@ -32,7 +32,9 @@ Pipeline, all in float64 on a recentred, unit-diagonal copy of the points:
    one of them wrong. The output normals are cut into regions joined by
    confident, agreeing, along-surface neighbour pairs; whole regions are
    flipped while that raises the agreement with their neighbours, and each
-   component is made to point outward again (step 5). On components that
+   component is made to point outward again (step 5). A component whose MST
+   signs did not enclose a volume is tested again with the repaired signs
+   (unless the origin passes as the cloud's sensor). On components that
    enclose a volume, signs across thin walls and narrow gaps follow
    (:func:`ocmg_o3d.walls.wall_signs`): the two sides of a solid wall, or the
    faces of two solids across a gap, a few point spacings apart, are joined
@@ -820,7 +822,20 @@ def _initial_normals(pts: np.ndarray, *, k: int | None = None, k_mst: int | None
             normals = own_frames(fine.result(), k)
     # the fine normals take the signs of the oriented (smoother) guide normals
     normals = face(normals, guide)
-    repaired = 0
+    before = normals.copy()
+    reclosed = np.zeros(n_comp, dtype=bool)
+    if sign_repair and stat <= _REPAIR_MAX_NOISE:
+        normals *= repair_signs(uq, normals, neighbors=nbrs)[:, None]
+        flipped += _turn_outward(uq, normals, area, members)  # a repaired component may have turned inward
+        # a component whose MST signs were too ragged to enclose a volume (a reversed region adds its vector
+        # area) is tested again with the repaired signs: closed, it gets the walls' pass and the Poisson check
+        # (the test split's thin slab at stripe / gradient density: 0.40 / 0.64 of its area after the MST, 0.005 /
+        # 0.185 after the repair). A scan's fragment can pass too (five_people.pcd at 100K points: 3,166 points,
+        # 0.40 -> 0.19): where the origin passes as the sensor below, these components are open again
+        for c in np.flatnonzero(~whole):
+            sel = members[c]
+            if _encloses(normals[sel], area[sel]):
+                whole[c] = closed[c] = reclosed[c] = True
     walls = closed[label] if sign_repair and wall_signs and closed.any() else None
     # thin walls: their two sides in one neighbourhood read as noise, so the walls' pass also runs where the
     # statistic of fewer neighbours (within one side) passes the repair's gate
@@ -845,15 +860,9 @@ def _initial_normals(pts: np.ndarray, *, k: int | None = None, k_mst: int | None
             across[:] *= signs
             flipped += _turn_outward(uq, normals, area, members)
 
-    if (sign_repair and stat <= _REPAIR_MAX_NOISE) or walls is not None:
-        before = normals.copy()
-        if stat <= _REPAIR_MAX_NOISE:
-            normals *= repair_signs(uq, normals, neighbors=nbrs)[:, None]
-            flipped += _turn_outward(uq, normals, area, members)  # a repaired component may have turned inward
-        if walls is not None:
-            seen = normals.copy()
-            across_walls()
-        repaired = int(np.count_nonzero(np.einsum("ij,ij->i", normals, before) < 0))
+        seen = normals.copy()
+        across_walls()
+    repaired = int(np.count_nonzero(np.einsum("ij,ij->i", normals, before) < 0))
     checked = 0
     # (not on a piece a tile cut open: a Poisson surface would close it where the tile ends)
     if poisson_signs and stat <= _POISSON_MAX_NOISE and whole.all() and n >= _POISSON_MIN_POINTS:
@@ -896,6 +905,9 @@ def _initial_normals(pts: np.ndarray, *, k: int | None = None, k_mst: int | None
     # the camera; the share per component 0.759 / 0.838 / 0.780 / 0.747, per region 0.841 / 0.933 / 0.901 / 0.905)
     regions = _sign_regions(uq, seen, label, nbrs)
     ok, stats = origin_is_sensor(uq, seen, area, regions, origin=origin)
+    if ok and origin_rule and reclosed.any():
+        closed[reclosed] = False
+        open_pts = ~closed[label]
     if ok and origin_rule and not open_pts.all():
         # a "closed" component of one layer as seen from the origin is an open surface whose MST orientation
         # went ragged (small vector area): one view sees no surface behind another (five_people.pcd: a

@@ -55,6 +55,30 @@ def test_sign_repair_orients_both_sides_of_a_thin_sheet():
     assert info.repaired_points > 0.3 * len(s.points), info
 
 
+def test_a_slab_the_repair_closes_is_oriented_as_closed(monkeypatch):
+    # the slab at stripe density, 100K points: after the MST its vector area is 0.40 of its area (reversed regions),
+    # more than a closed surface's 0.25, so it used to be an open surface with a guessed sign (0.12 % of the
+    # protocol's evaluation points wrong); the repaired signs enclose it (0.003), and closed it gets the walls' pass
+    # and the Poisson check: measured 0.045 % of all points wrong
+    from ocmg_o3d import initializer
+
+    s = next(protocol.make_variants("sheet_analytic", ("stripe",), n_points=100_000, seed=0))
+    ratios = []
+    real = initializer._encloses
+    monkeypatch.setattr(initializer, "_encloses", lambda g, a: ratios.append(
+        float(np.linalg.norm((g * a[:, None]).sum(axis=0)) / a.sum())) or real(g, a))
+    import warnings
+
+    with warnings.catch_warnings():
+        warnings.simplefilter("error", ocmg_o3d.OrientationWarning)  # closed: no guessed sign to warn about
+        normals, info = estimate_initial_normals(s.points, return_info=True)
+    assert len(ratios) == 2 and ratios[0] > initializer._CLOSED_MAX >= ratios[1], \
+        f"vector area / area after the MST and after the repair: {ratios} (closed at most {initializer._CLOSED_MAX})"
+    assert info.orientation == "outward" and info.open_points == 0, info
+    wrong = (metrics.angle_errors(normals, s.normals, oriented=True) > 90).mean()
+    assert wrong < 0.001, f"{100 * wrong:.3f} % wrongly oriented (limit 0.1 %)"
+
+
 def test_sign_repair_runs_on_low_noise_only(monkeypatch):
     from ocmg_o3d import initializer
 
