@@ -34,7 +34,8 @@ Pipeline, all in float64 on a recentred, unit-diagonal copy of the points:
    flipped while that raises the agreement with their neighbours, and each
    component is made to point outward again (step 5). A component whose MST
    signs did not enclose a volume is tested again with the repaired signs
-   (unless the origin passes as the cloud's sensor). On components that
+   (not on a tile, and undone where the origin passes as the cloud's
+   sensor). On components that
    enclose a volume, signs across thin walls and narrow gaps follow
    (:func:`ocmg_o3d.walls.wall_signs`): the two sides of a solid wall, or the
    faces of two solids across a gap, a few point spacings apart, are joined
@@ -831,10 +832,11 @@ def _initial_normals(pts: np.ndarray, *, k: int | None = None, k_mst: int | None
         # area) is tested again with the repaired signs: closed, it gets the walls' pass and the Poisson check
         # (the test split's thin slab at stripe / gradient density: 0.40 / 0.64 of its area after the MST, 0.005 /
         # 0.185 after the repair). A scan's fragment can pass too (five_people.pcd at 100K points: 3,166 points,
-        # 0.40 -> 0.19): where the origin passes as the sensor below, these components are open again
-        for c in np.flatnonzero(~whole):
-            sel = members[c]
-            if _encloses(normals[sel], area[sel]):
+        # 0.40 -> 0.19): where the origin passes as the sensor below, these components are open again. Not on a
+        # tile (``closed_hint`` given): the whole cloud's verdict stands there, and a piece cut open is not made
+        # whole (the Poisson check's gate)
+        for c in np.flatnonzero(~whole) if closed_hint is None else []:
+            if _encloses(normals[members[c]], area[members[c]]):
                 whole[c] = closed[c] = reclosed[c] = True
     walls = closed[label] if sign_repair and wall_signs and closed.any() else None
     # thin walls: their two sides in one neighbourhood read as noise, so the walls' pass also runs where the

@@ -21,6 +21,7 @@ from pathlib import Path
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--shapes", default="test", help="comma-separated protocol splits or shape sets")
+    ap.add_argument("--names", default="", help="comma-separated shape names within them (default: all)")
     ap.add_argument("--variants", default="clean,low,stripe,gradient",
                     help="protocol variants (the repair runs on low-noise clouds only); '' for none")
     ap.add_argument("--scans", action="store_true", help="also the virtual scans of each mesh")
@@ -49,7 +50,7 @@ def main(argv=None) -> int:
     variants = [v for v in a.variants.split(",") if v]
     jobs = []
     for split in a.shapes.split(","):
-        for shape in protocol.list_shapes(split):
+        for shape in protocol.list_shapes(split, names=[x for x in a.names.split(",") if x] or None):
             jobs += [(split, shape, v) for v in variants]
             if a.scans:
                 jobs.append((split, shape, None))

@@ -116,13 +116,24 @@ def _gap_piece(z_cut):
 def test_a_piece_of_a_closed_surface_gets_the_walls_signs_with_the_hint(z_cut):
     # two cuts: the cells of the walls' patches fall differently on the gap (with -0.15 a region grown over the
     # whole piece and cut by the cells after kept both sheets in one patch: 0.29 of the points stayed reversed)
+    # Alone (no hint), the piece with the cut at -0.15 is open and its lower box reversed. With the cut at -0.2 the
+    # repaired signs enclose a volume (the sheets across the gap cancel: BENCHMARKS.md section 4zd's second test)
+    # and it is right by itself, 0.0052 reversed; a tile (the hint given) is not tested again, so the hint decides
     p, truth = _gap_piece(z_cut)
     lower = p[:, 2] < 0
-    with pytest.warns(OrientationWarning, match="global sign is a guess"):
+    if z_cut == -0.15:
+        with pytest.warns(OrientationWarning, match="global sign is a guess"):
+            alone = initializer._initial_normals(p, seed=0)
+        wrong = np.einsum("ij,ij->i", alone.normals, truth) < 0
+        assert wrong[lower].mean() > 0.9, f"the case no longer needs the hint ({wrong[lower].mean():.3f} reversed)"
+        assert alone.info.orientation == "guess" and not alone.closed.any(), alone.info
+    else:
         alone = initializer._initial_normals(p, seed=0)
-    wrong = np.einsum("ij,ij->i", alone.normals, truth) < 0
-    assert wrong[lower].mean() > 0.9, f"the case no longer needs the hint ({wrong[lower].mean():.3f} reversed below)"
-    assert alone.info.orientation == "guess" and not alone.closed.any(), alone.info
+        assert alone.closed.all() and alone.info.orientation == "outward", alone.info
+        assert _wrong(alone.normals, truth) <= 0.01, f"{_wrong(alone.normals, truth):.4f} reversed alone"
+        with pytest.warns(OrientationWarning, match="global sign is a guess"):  # a tile the whole cloud calls open
+            tile = initializer._initial_normals(p, seed=0, closed_hint=np.zeros(len(p), dtype=bool))
+        assert tile.info.orientation == "guess" and not tile.closed.any(), tile.info
     hinted = initializer._initial_normals(p, seed=0, closed_hint=np.ones(len(p), dtype=bool))
     assert hinted.closed.all() and hinted.info.orientation == "outward", hinted.info
     share = _wrong(hinted.normals, truth)
