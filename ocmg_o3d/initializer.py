@@ -125,6 +125,12 @@ _CLOSED_MAX = 0.25
 #: their image cell (_occluded_share)
 _OCCLUDED_MAX = 0.1
 _LAYER_DEPTH = 0.05
+#: ... and also when fewer than _LAYERED_OCCLUDED_MAX of them lie behind others and each of its sign-consistent
+#: regions is one-sided from the origin (at least _LAYERED_ONE_SIDED of its area, as in origin_is_sensor): a real
+#: depth frame's ragged fragments reach an occluded share of 0.13 with regions 0.985-0.998 one-sided, a closed
+#: object with consistent signs is 0.4-0.6 one-sided from outside, whatever its density (BENCHMARKS.md section 7)
+_LAYERED_OCCLUDED_MAX = 0.2
+_LAYERED_ONE_SIDED = 0.95
 #: an open cloud without a sensor is one view (_one_view) when from one place at least _VIEW_ONE_SIDED of its area
 #: faces that place (one-sided per sign region) and under _OCCLUDED_MAX of its points lie behind others; the place
 #: from a linear programme on _VIEW_ROWS points (margin _VIEW_MARGIN diagonals, at most _VIEW_SECONDS), tried at
@@ -914,9 +920,13 @@ def _initial_normals(pts: np.ndarray, *, k: int | None = None, k_mst: int | None
         # a "closed" component of one layer as seen from the origin is an open surface whose MST orientation
         # went ragged (small vector area): one view sees no surface behind another (five_people.pcd: a
         # 5 % region between the people stayed "outward", facing away from the camera)
+        # (and one whose signs went ragged into regions that each face the origin or away, with a few points
+        # behind others: five_people.pcd at every point, 3,721 and 1,378 points at 0.133 / 0.102 occluded)
         for c in np.flatnonzero(closed):
             sel = members[c]
-            if _occluded_share(uq[sel], origin, float(np.median(dist[sel, 1]))) < _OCCLUDED_MAX:
+            share = _occluded_share(uq[sel], origin, float(np.median(dist[sel, 1])))
+            if share < _OCCLUDED_MAX or (share < _LAYERED_OCCLUDED_MAX and origin_is_sensor(
+                    uq[sel], seen[sel], area[sel], regions[sel], origin=origin)[1]["one_sided"] >= _LAYERED_ONE_SIDED):
                 closed[c] = False
         open_pts = ~closed[label]
     if ok and origin_rule and open_pts.any():

@@ -109,6 +109,28 @@ def test_origin_rule_leaves_closed_components_outward(views, monkeypatch):
     assert (np.einsum("ij,ij->i", n[len(f.points):], v) > 0).mean() > 0.99
 
 
+def test_a_closed_component_with_consistent_signs_stays_outward_with_some_points_behind(monkeypatch):
+    # the second one-layer test (a few points behind others and every sign region one-sided from the origin)
+    # must not open a closed object whose signs agree: seen from outside, much of it faces away. Its occluded
+    # share is set to 0.15 (closed shapes at the gradient density measured 0.009-0.5, BENCHMARKS.md section 7);
+    # the origin passes as the sensor, and the one-sidedness is measured for real
+    from ocmg_o3d import initializer
+
+    real = initializer.origin_is_sensor
+    monkeypatch.setattr(initializer, "origin_is_sensor", lambda *a, **kw: (True, real(*a, **kw)[1]))
+    monkeypatch.setattr(initializer, "_occluded_share", lambda *a, **kw: 0.15)
+    rng = np.random.default_rng(0)
+    v = rng.normal(size=(5000, 3))
+    v /= np.linalg.norm(v, axis=1, keepdims=True)
+    p = v + [0.0, 0.0, 4.0]  # a unit sphere 4 radii from the origin: 37.5 % of its area faces it
+    n, info, warned = _init(p)
+    assert info.orientation == "outward", info
+    got = (np.einsum("ij,ij->i", n, v) > 0).mean()
+    assert got > 0.99, f"{100 * got:.2f} % of the sphere points outward, not > 99 %"
+    one = real(p, n, np.ones(len(p)), np.zeros(len(p), dtype=np.int64))[1]["one_sided"]
+    assert one < initializer._LAYERED_ONE_SIDED - 0.2, f"the sphere is {one:.3f} one-sided from the origin"
+
+
 def test_up_direction_for_airborne_terrain():
     rng = np.random.default_rng(1)
     xy = rng.uniform(0, 100, size=(20000, 2))
@@ -259,18 +281,22 @@ def test_real_frames_face_their_sensor(shared_data, name):
 
 
 @pytest.mark.shared
-@pytest.mark.parametrize("size,draw,bar", [(100_000, 0, 99.5), (200_000, 1, 99.0)])
+@pytest.mark.parametrize("size,draw,bar", [(100_000, 0, 99.5), (200_000, 1, 99.9), (None, None, 99.9)])
 def test_five_people_at_the_gallery_size_faces_the_origin_without_a_viewpoint(shared_data, size, draw, bar):
     # at 100K points a 5 % region between the people came out "closed" (ragged MST signs, small vector area)
     # and stayed outward, facing away from the camera: 94.95 % facing from 2026-12-18 to 2026-12-20. Then
     # the walls' pass on that region (stop 42), and at 200K the MST's ragged signs alone, took the one-sided
     # share per component below 0.75: the whole scene a guess, 55 % facing. At 200K one component of 3,105
     # points (1.6 %) stays "closed" and outward, more than 10 % of it behind other points: 99.03 % facing,
-    # as on 2026-12-20 (commit 2ce8e38)
+    # as on 2026-12-20 (commit 2ce8e38); at every point (size None) two such components, 0.133 / 0.102 behind:
+    # 99.22 % facing. Since 2026-12-24 a component whose sign regions each face the origin or away, under 0.2
+    # behind, is one layer too: 100.000 % at 200K and at every point
     from ocmg_o3d.cloud_io import read_cloud
 
     p = read_cloud(shared_data / "scans" / "five_people.pcd", invalid="drop").point.positions.numpy()
-    p = p[np.sort(np.random.default_rng(draw).choice(len(p), size, replace=False))].astype(np.float64)
+    if size is not None:
+        p = p[np.sort(np.random.default_rng(draw).choice(len(p), size, replace=False))]
+    p = p.astype(np.float64)
     n, info, warned = _init(p)
     got = scans.facing(n, p, np.zeros_like(p))
     assert info.orientation == "origin" and got >= bar, (info, got)
