@@ -127,8 +127,9 @@ _OCCLUDED_MAX = 0.1
 _LAYER_DEPTH = 0.05
 #: ... and also when fewer than _LAYERED_OCCLUDED_MAX of them lie behind others and each of its sign-consistent
 #: regions is one-sided from the origin (at least _LAYERED_ONE_SIDED of its area, as in origin_is_sensor): a real
-#: depth frame's ragged fragments reach an occluded share of 0.13 with regions 0.985-0.998 one-sided, a closed
-#: object with consistent signs is 0.4-0.6 one-sided from outside, whatever its density (BENCHMARKS.md section 7)
+#: depth frame's ragged fragments reach an occluded share of 0.13 with regions 0.968-1.000 one-sided; closed shapes
+#: with consistent signs, seen from outside, are 0.500-0.898 one-sided, whatever their density (BENCHMARKS.md
+#: section 7)
 _LAYERED_OCCLUDED_MAX = 0.2
 _LAYERED_ONE_SIDED = 0.95
 #: an open cloud without a sensor is one view (_one_view) when from one place at least _VIEW_ONE_SIDED of its area
@@ -925,8 +926,11 @@ def _initial_normals(pts: np.ndarray, *, k: int | None = None, k_mst: int | None
         for c in np.flatnonzero(closed):
             sel = members[c]
             share = _occluded_share(uq[sel], origin, float(np.median(dist[sel, 1])))
-            if share < _OCCLUDED_MAX or (share < _LAYERED_OCCLUDED_MAX and origin_is_sensor(
-                    uq[sel], seen[sel], area[sel], regions[sel], origin=origin)[1]["one_sided"] >= _LAYERED_ONE_SIDED):
+            layer = share < _OCCLUDED_MAX
+            if not layer and share < _LAYERED_OCCLUDED_MAX:  # each sign region seen from one side
+                _, alone = origin_is_sensor(uq[sel], seen[sel], area[sel], regions[sel], origin=origin)
+                layer = alone["one_sided"] >= _LAYERED_ONE_SIDED
+            if layer:
                 closed[c] = False
         open_pts = ~closed[label]
     if ok and origin_rule and open_pts.any():

@@ -15,7 +15,9 @@ origin as the sensor, a component called closed whose share is under
 - closed analytic shapes (``--shapes``, ``--variants``, ``--points`` points,
   centred) seen from ``--distances`` diagonals in ``--views`` seeded directions:
   the share of the whole shape (what a closed object must keep above the
-  threshold to keep pointing outward).
+  threshold to keep pointing outward), its one-sidedness per sign region with
+  the initialiser's normals (``origin_is_sensor``'s share, as the second
+  one-layer test takes it), and whether each test would call it one layer.
 """
 from __future__ import annotations
 
@@ -31,7 +33,7 @@ def main(argv=None) -> int:
                     "frame_20121214T142256.068683.pcd,frame_20121214T142256.332395.pcd")
     ap.add_argument("--sizes", default="100000:0,200000:1,all", help="POINTS:DRAW or 'all', comma-separated")
     ap.add_argument("--shapes", default="sphere_analytic,torus_analytic,cube_analytic_sharp,cube_analytic_smooth")
-    ap.add_argument("--variants", default="clean,high,stripe,gradient")
+    ap.add_argument("--variants", default="clean,low,high,stripe,gradient")
     ap.add_argument("--points", type=int, default=30_000)
     ap.add_argument("--distances", default="0.6,1,3,10,50", help="camera distances in shape diagonals")
     ap.add_argument("--views", type=int, default=3, help="seeded directions per distance")
@@ -45,6 +47,7 @@ def main(argv=None) -> int:
     from ocmg_o3d import initializer
     from ocmg_o3d.cloud_io import read_cloud
     from ocmg_o3d.eval import protocol
+    from ocmg_o3d.viewpoint import origin_is_sensor
 
     result = {"threshold": initializer._OCCLUDED_MAX, "frames": [], "closed_shapes": []}
     seen = []
@@ -82,16 +85,29 @@ def main(argv=None) -> int:
             (s,) = protocol.make_variants(name, (variant,), n_points=a.points, seed=a.seed)
             p = s.points - s.points.mean(axis=0)
             diag = float(np.linalg.norm(np.ptp(p, axis=0)))
-            nn = float(np.median(cKDTree(p).query(p, k=2)[0][:, 1]))
+            normals = initializer.estimate_initial_normals(p, seed=a.seed)
+            dist, nbrs = cKDTree(p).query(p, k=initializer._REPAIR_K + 1)
+            nn = float(np.median(dist[:, 1]))
+            area = dist[:, initializer._GRAPH_K] ** 2  # the initialiser's area proxy
+            regions = initializer._sign_regions(p, normals, np.zeros(len(p), dtype=np.int64), nbrs)
             shares = []
             for dist in (float(d) for d in a.distances.split(",")):
                 for _ in range(a.views):
                     d = rng.normal(size=3)
-                    shares.append({"distance": dist, "share": share(p, d / np.linalg.norm(d) * dist * diag, nn)})
-            result["closed_shapes"].append({"shape": name, "variant": variant, "shares": shares})
-            v = [x["share"] for x in shares]
-            print(f"{name} {variant}: share min {min(v):.3f} max {max(v):.3f}, "
-                  f"{sum(x < initializer._OCCLUDED_MAX for x in v)} of {len(v)} under the threshold", flush=True)
+                    place = d / np.linalg.norm(d) * dist * diag
+                    v = share(p, place, nn)
+                    one = origin_is_sensor(p, normals, area, regions, origin=place)[1]["one_sided"]
+                    first = v < initializer._OCCLUDED_MAX
+                    second = (not first and v < initializer._LAYERED_OCCLUDED_MAX
+                              and one >= initializer._LAYERED_ONE_SIDED)
+                    shares.append({"distance": dist, "share": v, "one_sided": one, "first_test_opens": first,
+                                   "second_test_opens": second})
+            result["closed_shapes"].append({"shape": name, "variant": variant, "regions": int(regions.max()) + 1,
+                                            "shares": shares})
+            v, one = [x["share"] for x in shares], [x["one_sided"] for x in shares]
+            print(f"{name} {variant}: share {min(v):.3f}-{max(v):.3f}, one-sided {min(one):.3f}-{max(one):.3f}; "
+                  f"one layer by the first test {sum(x['first_test_opens'] for x in shares)}, by the second "
+                  f"{sum(x['second_test_opens'] for x in shares)} of {len(v)}", flush=True)
     out = Path(a.out)
     out.parent.mkdir(parents=True, exist_ok=True)
     out.write_text(json.dumps(result, indent=1))
