@@ -439,21 +439,25 @@ def _orient_small(points: np.ndarray, normals: np.ndarray) -> np.ndarray:
 def _orient_mst(points: np.ndarray, normals: np.ndarray, k: int, nbrs: np.ndarray | None = None) -> np.ndarray:
     """Hoppe's MST orientation on the ``k``-nearest-neighbour graph, with scipy (no Delaunay step).
 
-    The spanning tree of the graph weighted ``1 - |n_i . n_j|`` (each
-    undirected edge once); every point then takes the sign that agrees with
-    its tree's highest point (turned to +z) along the tree's path. The signs
-    come from the connected components of the tree's double cover (nodes
-    ``(i, +)`` and ``(i, -)``; an edge whose normals disagree crosses): exact,
-    without a traversal in Python. ``normals`` (N, 3) unit; returns them with
-    signs changed only. ``nbrs``: the points' nearest neighbours among
-    themselves (self first, at least ``k + 1`` columns), when already at hand.
+    The spanning tree of the graph weighted ``1 - |n_i . n_j|`` (:func:`_mst_signs`).
+    ``normals`` (N, 3) unit; returns them with signs changed only. ``nbrs``:
+    the points' nearest neighbours among themselves (self first, at least
+    ``k + 1`` columns), when already at hand.
     """
     n = len(points)
     kk = int(min(k, n - 1))
     nb = cKDTree(points).query(points, k=kk + 1, workers=-1)[1] if nbrs is None else nbrs[:, :kk + 1]
-    rows, cols = np.repeat(np.arange(n), kk), nb[:, 1:].ravel()
-    key = np.unique(np.minimum(rows, cols).astype(np.int64) * n + np.maximum(rows, cols))
-    a, b = key // n, key % n
+    # every directed k-NN edge: a pair that are each other's neighbours is two entries of the same weight, which
+    # the spanning tree takes as one edge either way (deduplicating them cost more than the tree itself)
+    return _mst_signs(points, normals, np.repeat(np.arange(n), kk), nb[:, 1:].ravel())
+
+
+def _mst_signs(points: np.ndarray, normals: np.ndarray, a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """``normals`` with the signs of the minimum spanning tree of the graph with edges ``(a, b)`` (int arrays),
+    weighted ``1 - |n_a . n_b|``: every point takes the sign that agrees with its tree's highest point (turned to
+    +z) along the tree's path. The signs come from the connected components of the tree's double cover (nodes
+    ``(i, +)`` and ``(i, -)``; an edge whose normals disagree crosses): exact, without a traversal in Python."""
+    n = len(points)
     w = 1.0 - np.abs(np.einsum("ij,ij->i", normals[a], normals[b])) + 1e-9  # > 0: a zero weight is no edge
     tree = minimum_spanning_tree(coo_matrix((w, (a, b)), shape=(n, n))).tocoo()
     ta, tb = tree.row, tree.col

@@ -147,6 +147,28 @@ def test_scipy_mst_makes_random_signs_consistent_per_piece():
         assert out[top, 2] > 0, f"the highest point's normal points down ({out[top]})"
 
 
+def test_scipy_mst_over_directed_edges_equals_the_deduplicated_tree():
+    # _orient_mst passes each directed k-NN edge (a mutual pair twice, same weight); its signs must be those of
+    # the tree over each undirected edge once, on a noisy sphere whose PCA-like normals have random signs
+    from scipy.spatial import cKDTree
+
+    from ocmg_o3d.initializer import _mst_signs, _orient_mst
+
+    rng = np.random.default_rng(4)
+    p, truth = sphere_points(8000, rng)
+    p = p + rng.normal(scale=0.01, size=p.shape)
+    given = truth * rng.choice([-1.0, 1.0], size=(len(p), 1)) + rng.normal(scale=0.1, size=p.shape)
+    given /= np.linalg.norm(given, axis=1, keepdims=True)
+    out = _orient_mst(p, given, 10)
+    nb = cKDTree(p).query(p, k=11)[1]
+    n, rows, cols = len(p), np.repeat(np.arange(len(p)), 10), nb[:, 1:].ravel()
+    key = np.unique(np.minimum(rows, cols) * n + np.maximum(rows, cols))
+    want = _mst_signs(p, given, key // n, key % n)
+    differ = np.count_nonzero(np.einsum("ij,ij->i", out, want) < 0)
+    assert differ == 0, f"{differ} of {n} signs differ from the deduplicated tree's"
+    assert len(key) < len(rows), "the sphere's k-NN graph has no mutual pairs: the test tests nothing"
+
+
 def test_scipy_mst_gives_open3d_signs_on_low_noise_clouds(monkeypatch):
     # the gate sends low-noise clouds to scipy's MST: there the initialiser's output must be Open3D's MST's
     # (the torus, low noise; 20K points; noise statistic under the gate)

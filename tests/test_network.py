@@ -490,3 +490,22 @@ def test_validation_by_cloud_gives_each_clouds_errors_of_the_same_queries():
         assert rich[f"val_rmse_{k}"] == plain[f"val_rmse_{k}"]
     med, clean = (rmse(rich["by_cloud"][n]["init_u"]) for n in ("torus/med", "torus/clean"))
     assert med > clean, f"med cloud's initial normals ({med:.2f} deg) not worse than the clean one's ({clean:.2f})"
+
+
+def test_knn_at_inference_matches_topk_and_nests():
+    # the CPU inference path (numpy partition) against torch's topk, on points without tied distances; the first
+    # k2 columns must be the k2 nearest for every k2 (the network slices one search per scale)
+    from ocmg_o3d.net._nn import knn
+
+    g = torch.Generator().manual_seed(3)
+    p, q = torch.randn(4, 3, 128, generator=g, dtype=torch.float64), torch.randn(4, 3, 40, generator=g,
+                                                                                  dtype=torch.float64)
+    for queries, points, k in ((p, p, 16), (q, p, 12), (q, q, 40), (q, q, 60)):
+        d = torch.cdist(queries.transpose(1, 2), points.transpose(1, 2))
+        want = d.topk(min(k, points.shape[-1]), dim=-1, largest=False, sorted=True).indices.transpose(1, 2)
+        with torch.inference_mode():
+            got = knn(queries, points, k)
+        assert got.dtype == torch.int64 and got.shape == want.shape, f"{got.dtype} {tuple(got.shape)}"
+        assert torch.equal(got, want), f"k={k}: {(got != want).sum().item()} of {want.numel()} indices differ"
+    grad = p.clone().requires_grad_(True)  # training keeps torch's topk: same indices
+    assert torch.equal(knn(grad, grad, 16), knn(p, p, 16))

@@ -10,6 +10,7 @@ a last axis of ``k`` on this project's CPU, measured; the same numbers).
 
 from __future__ import annotations
 
+import numpy as np
 import torch
 from torch import nn
 
@@ -34,7 +35,17 @@ def knn(queries: torch.Tensor, points: torch.Tensor, k: int) -> torch.Tensor:
         ``idx[:, :k2]`` are the ``k2`` nearest for any ``k2 <= k``.
     """
     d = torch.cdist(queries.transpose(1, 2), points.transpose(1, 2))
-    return d.topk(min(k, points.shape[-1]), dim=-1, largest=False, sorted=True).indices.transpose(1, 2)
+    k = min(k, points.shape[-1])
+    if d.requires_grad or d.device.type != "cpu":
+        return d.topk(k, dim=-1, largest=False, sorted=True).indices.transpose(1, 2)
+    # inference on a CPU: numpy's partition, then a sort of the k kept, is 1.6x faster than torch's topk at the
+    # network's sizes (4096 rows of 128 distances, k = 16: 3.9 ms against 6.3 ms on one core of this project's
+    # machine) and gives the same indices where no two distances tie (BENCHMARKS.md section 5)
+    dn = d.numpy()
+    part = (np.argpartition(dn, k - 1, axis=-1)[..., :k] if k < dn.shape[-1]
+            else np.broadcast_to(np.arange(k), dn.shape))
+    order = np.argsort(np.take_along_axis(dn, part, axis=-1), axis=-1, kind="stable")
+    return torch.from_numpy(np.take_along_axis(part, order, axis=-1).astype(np.int64, copy=False)).transpose(1, 2)
 
 
 def gather(features: torch.Tensor, idx: torch.Tensor) -> torch.Tensor:
