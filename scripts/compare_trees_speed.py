@@ -17,6 +17,14 @@ Markdown table (per cloud: each tree's seconds and ratio per repeat, its
 ratio on the sums, its unoriented and oriented RMSE against the exact
 normals, and the largest difference of its normals from the first tree's)
 and the rows as JSON next to it.
+
+With ``--runs FILE:TREE,...`` it runs nothing: it pools the rows of earlier
+runs' JSON files (each file's rows of that tree) and writes, per cloud, every
+run's ratio, their median and the ratio on the pooled sums.
+
+    python scripts/compare_trees_speed.py --runs "benchmarks/knn_mst/same_tree_twice.json:run 1 (same code),\
+benchmarks/knn_mst/same_tree_twice.json:run 2 (same code),benchmarks/knn_mst/trees.json:after" \
+        --out benchmarks/knn_mst/pooled.md
 """
 from __future__ import annotations
 
@@ -52,9 +60,37 @@ print(json.dumps({"package": ocmg_o3d.__file__, "o3d": t_o3d, "ocmg": t_ocmg, "r
 """
 
 
+def _pooled(runs: str, out: str) -> int:
+    import numpy as np
+
+    rows, names = [], []
+    for spec in runs.split(","):
+        path, tree = spec.rsplit(":", 1)
+        got = [r for r in json.loads(Path(path).read_text()) if r["tree"] == tree]
+        if not got:
+            raise SystemExit(f"{path}: no rows of tree {tree!r}")
+        rows += [{**r, "run": len(names)} for r in got]
+        names.append(f"{Path(path).name}: {tree}")
+    clouds = list(dict.fromkeys((r["shape"], r["variant"]) for r in rows))
+    lines = ["Pooled runs: " + "; ".join(f"({i + 1}) {n}" for i, n in enumerate(names)) + ".", "",
+             "| cloud | x Open3D per run | median | **x Open3D on the pooled sums** |", "|---|---|---|---|"]
+    for c in clouds:
+        rs = [r for r in rows if (r["shape"], r["variant"]) == c]
+        ratios = [r["ocmg"] / r["o3d"] for r in rs]
+        lines.append(f"| {c[0]} {c[1]} | {', '.join(f'{x:.2f}' for x in ratios)} | {np.median(ratios):.2f} | "
+                     f"**{sum(r['ocmg'] for r in rs) / sum(r['o3d'] for r in rs):.3f}** |")
+    lines.append(f"| all | | | **{sum(r['ocmg'] for r in rows) / sum(r['o3d'] for r in rows):.3f}** |")
+    path = Path(out)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    path.write_text("\n".join(lines) + "\n")
+    print("\n".join(lines))
+    return 0
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--trees", required=True, help="comma-separated NAME=PATH (two or more)")
+    ap.add_argument("--trees", default="", help="comma-separated NAME=PATH (two or more)")
+    ap.add_argument("--runs", default="", help="comma-separated FILE:TREE of earlier runs to pool instead")
     ap.add_argument("--shapes", default="test", help="the shape set the clouds' shapes are in")
     ap.add_argument("--clouds", default="fertility:clean,cad_part:clean", help="comma-separated SHAPE:VARIANT")
     ap.add_argument("--repeats", type=int, default=2)
@@ -65,6 +101,10 @@ def main(argv=None) -> int:
 
     import numpy as np
 
+    if a.runs:
+        return _pooled(a.runs, a.out)
+    if not a.trees:
+        ap.error("give --trees (or --runs)")
     trees = dict(t.split("=", 1) for t in a.trees.split(","))
     for name, path in trees.items():
         if not (Path(path) / "ocmg_o3d" / "__init__.py").is_file():
