@@ -509,3 +509,6 @@ def test_knn_at_inference_matches_topk_and_nests():
         assert torch.equal(got, want), f"k={k}: {(got != want).sum().item()} of {want.numel()} indices differ"
     grad = p.clone().requires_grad_(True)  # training keeps torch's topk: same indices
     assert torch.equal(knn(grad, grad, 16), knn(p, p, 16))
+    half = p[:, :, :32].to(torch.bfloat16)  # a dtype numpy lacks: torch's topk, no error
+    with torch.inference_mode():
+        assert knn(half, half, 8).shape == (4, 8, 32)

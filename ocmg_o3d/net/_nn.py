@@ -36,7 +36,7 @@ def knn(queries: torch.Tensor, points: torch.Tensor, k: int) -> torch.Tensor:
     """
     d = torch.cdist(queries.transpose(1, 2), points.transpose(1, 2))
     k = min(k, points.shape[-1])
-    if d.requires_grad or d.device.type != "cpu":
+    if d.requires_grad or d.device.type != "cpu" or d.dtype not in (torch.float32, torch.float64):
         return d.topk(k, dim=-1, largest=False, sorted=True).indices.transpose(1, 2)
     # inference on a CPU: numpy's partition, then a sort of the k kept, is 1.6x faster than torch's topk at the
     # network's sizes (4096 rows of 128 distances, k = 16: 3.9 ms against 6.3 ms on one core of this project's
