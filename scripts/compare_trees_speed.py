@@ -1,4 +1,4 @@
-"""BENCHMARKS.md section 5: the default's seconds from two source trees, interleaved, each against Open3D.
+"""BENCHMARKS.md section 5: the default's seconds from one or more source trees, each against Open3D.
 
     git archive HEAD~1 | tar -x -C /tmp/before      # (and the tree to test in /tmp/after)
     python scripts/compare_trees_speed.py --trees before=/tmp/before,after=/tmp/after \\
@@ -7,12 +7,13 @@
 For each repeat and each ``SHAPE:VARIANT`` of ``--clouds`` (100K points,
 protocol seed ``--seed``), each tree of ``--trees`` (``NAME=PATH``, a copy of
 the package's source, e.g. from ``git archive``) runs in a fresh process
-(``PYTHONPATH=PATH``, the trees one after the other): torch, the package and
+(``PYTHONPATH=PATH``, per cloud the trees one after the other, in the order
+given): torch, the package and
 Open3D imported first and Open3D run once untimed (a fresh process's first run
 of it was 15 % slower than the next two, measured), then Open3D PCA+MST k=96 and
 :func:`ocmg_o3d.refine.refine_normals_array` with its defaults, each timed,
 on the same cloud. So every ratio is to an Open3D run in the same process,
-a minute apart at most, and the trees alternate on each cloud. Writes a
+a minute apart at most, and the trees take turns cloud by cloud. Writes a
 Markdown table (per cloud: each tree's seconds and ratio per repeat, its
 ratio on the sums, its unoriented and oriented RMSE against the exact
 normals, and the largest difference of its normals from the first tree's)
@@ -40,21 +41,22 @@ _RUNNER = r"""
 import json, sys, time
 import numpy as np
 import torch
+import ocmg_o3d
 from ocmg_o3d.eval import bench, metrics, protocol
 from ocmg_o3d.refine import refine_normals_array
 spec, shape_name, variant, points, seed, save = sys.argv[1:4] + [int(sys.argv[4]), int(sys.argv[5]), sys.argv[6]]
 shape = protocol.list_shapes(spec, names=[shape_name])[0]
 (s,) = protocol.make_variants(shape, (variant,), n_points=points, seed=seed)
-bench.get_estimator("o3d-k96").fn(s.points, seed)  # untimed: a fresh process's first run is some 15 % slower
+o3d = bench.get_estimator("o3d-k96").fn
+o3d(s.points, seed)  # untimed: a fresh process's first run is some 15 % slower
 t0 = time.perf_counter()
-bench.get_estimator("o3d-k96").fn(s.points, seed)
+o3d(s.points, seed)
 t_o3d = time.perf_counter() - t0
 t0 = time.perf_counter()
 n = refine_normals_array(s.points, seed=seed, return_confidence=False)
 t_ocmg = time.perf_counter() - t0
 sc = metrics.score(n, s).as_dict()
 np.save(save, n)
-import ocmg_o3d
 print(json.dumps({"package": ocmg_o3d.__file__, "o3d": t_o3d, "ocmg": t_ocmg, "rmse_u": sc["rmse_u"],
                   "rmse_o": sc["rmse_o"]}))
 """
@@ -80,16 +82,21 @@ def _pooled(runs: str, out: str) -> int:
         lines.append(f"| {c[0]} {c[1]} | {', '.join(f'{x:.2f}' for x in ratios)} | {np.median(ratios):.2f} | "
                      f"**{sum(r['ocmg'] for r in rs) / sum(r['o3d'] for r in rs):.3f}** |")
     lines.append(f"| all | | | **{sum(r['ocmg'] for r in rows) / sum(r['o3d'] for r in rows):.3f}** |")
+    _write(lines, out)
+    return 0
+
+
+def _write(lines: list, out: str) -> None:
+    """Write the table's ``lines`` to ``out`` (its folder made) and print them."""
     path = Path(out)
     path.parent.mkdir(parents=True, exist_ok=True)
     path.write_text("\n".join(lines) + "\n")
     print("\n".join(lines))
-    return 0
 
 
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--trees", default="", help="comma-separated NAME=PATH (two or more)")
+    ap.add_argument("--trees", default="", help="comma-separated NAME=PATH (one or more)")
     ap.add_argument("--runs", default="", help="comma-separated FILE:TREE of earlier runs to pool instead")
     ap.add_argument("--shapes", default="test", help="the shape set the clouds' shapes are in")
     ap.add_argument("--clouds", default="fertility:clean,cad_part:clean", help="comma-separated SHAPE:VARIANT")
@@ -147,17 +154,16 @@ def main(argv=None) -> int:
                          f"{max(r['max_diff_from_first'] for r in rs):.1e} |")
     lines += ["", "| tree | x Open3D on the sums, all clouds | clouds over 2x on their sums |", "|---|---|---|"]
     for name in trees:
-        rs = [r for r in rows if r["tree"] == name]
-        over = sum(1 for shape, variant in clouds
-                   if sum(r["ocmg"] for r in rs if (r["shape"], r["variant"]) == (shape, variant))
-                   > 2 * sum(r["o3d"] for r in rs if (r["shape"], r["variant"]) == (shape, variant)))
-        lines.append(f"| {name} | {sum(r['ocmg'] for r in rs) / sum(r['o3d'] for r in rs):.3f} | "
-                     f"{over} of {len(clouds)} |")
-    out = Path(a.out)
-    out.parent.mkdir(parents=True, exist_ok=True)
-    out.write_text("\n".join(lines) + "\n")
-    out.with_suffix(".json").write_text(json.dumps(rows, indent=1))
-    print("\n".join(lines))
+        sums = {c: [0.0, 0.0] for c in clouds}  # per cloud: Open3D's seconds, the default's
+        for r in rows:
+            if r["tree"] == name:
+                sums[r["shape"], r["variant"]][0] += r["o3d"]
+                sums[r["shape"], r["variant"]][1] += r["ocmg"]
+        over = sum(1 for o, m in sums.values() if m > 2 * o)
+        total_o, total_m = (sum(v[i] for v in sums.values()) for i in (0, 1))
+        lines.append(f"| {name} | {total_m / total_o:.3f} | {over} of {len(clouds)} |")
+    _write(lines, a.out)
+    Path(a.out).with_suffix(".json").write_text(json.dumps(rows, indent=1))
     return 0
 
 

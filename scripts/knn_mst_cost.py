@@ -104,11 +104,16 @@ def _parts(a) -> int:
                      f"{kb:.2f} | {kn:.2f} | {kn / kb:.3f} | "
                      f"{'yes' if torch.equal(idx['before'], idx['now']) else 'no (ties)'} |")
         print(lines[-1], flush=True)
-    path = Path(a.out)
+    _write(lines, a.out)
+    return 0
+
+
+def _write(lines: list, out: str) -> None:
+    """Write the table's ``lines`` to ``out`` (its folder made) and print them."""
+    path = Path(out)
     path.parent.mkdir(parents=True, exist_ok=True)
     path.write_text("\n".join(lines) + "\n")
     print("\n".join(lines))
-    return 0
 
 
 def main(argv=None) -> int:
@@ -166,10 +171,7 @@ def main(argv=None) -> int:
                          f"{np.abs(out['now'] - out['before']).max():.1e} |")
     finally:
         use("now")
-    path = Path(a.out)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    path.write_text("\n".join(lines) + "\n")
-    print("\n".join(lines))
+    _write(lines, a.out)
     return 0
 
 

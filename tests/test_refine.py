@@ -318,14 +318,14 @@ def test_a_cloud_of_few_patches_keeps_the_initial_directions():
 
 
 def test_bfloat16_precision_runs_and_stays_near_float32():
-    # precision="bfloat16" (CPU autocast) goes through the same neighbour search (torch's, for a dtype numpy lacks,
-    # or numpy's on float32 distances); the docstring promises about 0.05 deg mean change: checked at 0.2 deg
+    # precision="bfloat16" (CPU autocast: the distances stay float32, so numpy's neighbour search runs); the
+    # docstring promises about 0.05 deg mean change: checked at twice that (0.032 deg measured on this sphere)
     rng = np.random.default_rng(0)
     p = rng.normal(size=(8000, 3))
     p /= np.linalg.norm(p, axis=1, keepdims=True)
     a = refine_normals_array(p, return_confidence=False)
     b = refine_normals_array(p, return_confidence=False, precision="bfloat16")
     ang = np.degrees(np.arccos(np.clip(np.einsum("ij,ij->i", a, b), -1.0, 1.0)))
-    assert np.isfinite(b).all() and ang.mean() < 0.2, f"bfloat16 moved the normals by {ang.mean():.3f} deg on average"
+    assert np.isfinite(b).all() and ang.mean() < 0.1, f"bfloat16 moved the normals by {ang.mean():.3f} deg on average"
     outward = (np.einsum("ij,ij->i", b, p) > 0).mean()
     assert outward == 1.0, f"{100 * (1 - outward):.2f} % of the bfloat16 normals point inward on the unit sphere"

@@ -38,8 +38,8 @@ def knn(queries: torch.Tensor, points: torch.Tensor, k: int) -> torch.Tensor:
     k = min(k, points.shape[-1])
     if d.requires_grad or d.device.type != "cpu" or d.dtype not in (torch.float32, torch.float64):
         return d.topk(k, dim=-1, largest=False, sorted=True).indices.transpose(1, 2)
-    # inference on a CPU: numpy's partition, then a sort of the k kept, is 1.6x faster than torch's topk at the
-    # network's sizes (4096 rows of 128 distances, k = 16: 3.9 ms against 6.3 ms on one core of this project's
+    # inference on a CPU: numpy's partition, then a sort of the k kept, takes 0.60-0.65x the time of torch's topk
+    # at the network's sizes (32 patches of 128 points, k = 16, cdist included, one core of this project's
     # machine) and gives the same indices where no two distances tie (BENCHMARKS.md section 5)
     dn = d.numpy()
     part = (np.argpartition(dn, k - 1, axis=-1)[..., :k] if k < dn.shape[-1]
