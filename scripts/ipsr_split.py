@@ -103,7 +103,7 @@ def _report(a) -> int:
              "| variant | clouds | " + " | ".join(f"{e} unoriented / oriented / s" for e in estimators) + " |",
              "|---|---|" + "---|" * len(estimators)]
     for v in (*VARIANTS, "all"):
-        keys = sorted(k for k in done if v in (k[1], "all"))
+        keys = sorted(k for k in done if v == "all" or k[1] == v)
         if not keys:
             continue
         cells = []
