@@ -3,15 +3,15 @@
     python scripts/ipsr_split.py --minutes 110          # parts until the budget is spent; run again to go on
     python scripts/ipsr_split.py --report benchmarks/ipsr_split   # runs nothing: merges the parts, writes the tables
 
-iPSR takes 2-9 minutes per 100K-point cloud on this project's 2-core machine, so the 138 clouds of the test split
-(about 10 hours) do not fit one session. Each *part* is one ``ocmg-o3d bench`` run of ``--per-part`` clouds of one
-variant (``--estimators``, default ``ipsr,init,ocmg``, in the same run, ``--jobs`` processes) writing its own
-``results.json`` and ``bench.md`` under ``--out`` (default ``benchmarks/ipsr_split/parts``: committed, so that
-the next session, on any machine, goes on where this one stopped); the next part is always of the variant with
-the fewest clouds done, so that what is done at any time covers the six variants about equally. A cloud is
-done when every estimator has a row for it in a part's or a ``--done`` file (rows of the same code only: the
-seconds and the ocmg rows are compared within a run). No part starts once ``--minutes`` have passed; a part that
-a session stops halfway is run again next time.
+iPSR takes 2-9 minutes per 100K-point cloud on this project's 2-core machine, so the 138 clouds of the test
+split (about 6 hours with two processes: 40 took 110 minutes) do not fit one session. Each *part* is one
+``ocmg-o3d bench`` run of ``--per-part`` clouds of one variant (``--estimators``, default ``ipsr,init,ocmg``, in
+the same run, ``--jobs`` processes) writing its own ``results.json`` and ``bench.md`` under ``--out``
+(default ``benchmarks/ipsr_split/parts``: committed, so that the next session, on any machine, goes on where this
+one stopped); the next part is always of the variant with the fewest clouds done, so that what is done at any
+time covers the six variants about equally. A cloud is done when every estimator has a row for it in a part's
+or a ``--done`` file (rows of the same code only: the seconds and the ocmg rows are compared within a run). No
+part starts once ``--minutes`` have passed; a part that a session stops halfway is run again next time.
 
 ``--report DIR`` merges the parts and the ``--done`` files into ``DIR/bench.md`` and ``DIR/results.json``
 (``ocmg-o3d bench --from-results``) and writes ``DIR/summary.md``: per variant, the clouds done and the mean
