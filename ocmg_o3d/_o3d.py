@@ -39,14 +39,24 @@ def cloud_points(pcd, *, name: str = "pcd", min_points: int = 1) -> np.ndarray:
                     f"or an (N, 3) array; got {type(pcd).__name__}")
 
 
-def cloud_normals(pcd) -> np.ndarray | None:
-    """Normals stored on the cloud as ``(N, 3) float64``, or ``None`` if it has none."""
+def cloud_normals(pcd, name: str = "pcd") -> np.ndarray | None:
+    """Normals stored on the cloud as ``(N, 3) float64``, or ``None`` if it has none.
+
+    Raises ``ValueError`` naming both counts where the cloud holds normals for another number of points.
+    """
     import open3d as o3d
 
     if isinstance(pcd, o3d.geometry.PointCloud):
+        if len(pcd.normals) and len(pcd.normals) != len(pcd.points):  # has_normals() is False then
+            raise ValueError(f"{name} has {len(pcd.normals)} normals for {len(pcd.points)} points")
         return np.asarray(pcd.normals, dtype=np.float64).copy() if pcd.has_normals() else None
     if _is_tensor_cloud(pcd):
-        return pcd.point.normals.cpu().numpy().astype(np.float64) if "normals" in pcd.point else None
+        if "normals" not in pcd.point:
+            return None
+        n = pcd.point.normals.cpu().numpy().astype(np.float64)
+        if "positions" in pcd.point and len(n) != len(pcd.point.positions):
+            raise ValueError(f"{name} (tensor PointCloud) has {len(n)} normals for {len(pcd.point.positions)} points")
+        return n
     return None
 
 

@@ -140,6 +140,19 @@ import open3d as o3d
 p, _ = ball(800)
 oc.refine_normals(o3d.geometry.PointCloud(o3d.utility.Vector3dVector(p)), init='cloud')""",
      ("ValueError", "pcd has no normals")),
+    ("normals_other_count", """
+import open3d as o3d
+p, v = ball(500)
+for f in (lambda c: oc.refine_normals(c, init='cloud'), oc.reconstruct, oc.denoise):
+    c = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(p)); c.normals = o3d.utility.Vector3dVector(v[:10])
+    try:
+        f(c)
+    except ValueError as e:
+        assert 'pcd has 10 normals for 500 points' in str(e), e
+    else:
+        raise AssertionError(f'{f} took a cloud with 10 normals for 500 points')
+t = o3d.t.geometry.PointCloud(o3d.core.Tensor(p)); t.point.normals = o3d.core.Tensor(v[:10])
+oc.refine_normals(t, init='cloud')""", ("ValueError", "(tensor PointCloud) has 10 normals for 500 points")),
     ("weights_corrupted", """
 import shutil, tempfile, pathlib
 from ocmg_o3d.refine import shipped_weights_path
