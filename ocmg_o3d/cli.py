@@ -275,14 +275,15 @@ def _bench_scans(a) -> int:
 
     ests = a.estimators.split(",")
     rows = []
+    kinds = tuple(a.kinds.split(","))
+    unknown = set(kinds) - set(scan_bench.KINDS) - set(scan_bench.LIDAR_KINDS)
+    if unknown:
+        raise ValueError(f"--kinds: unknown {sorted(unknown)}; use "
+                         f"{','.join(scan_bench.KINDS + scan_bench.LIDAR_KINDS)}")
     if a.shapes:
         shapes = protocol.list_shapes(a.shapes, names=a.names.split(",") if a.names else None)
         if a.limit:
             shapes = shapes[:a.limit]
-        kinds = tuple(a.kinds.split(","))
-        unknown = set(kinds) - set(scan_bench.KINDS)
-        if unknown:
-            raise ValueError(f"--kinds: unknown {sorted(unknown)}; use {','.join(scan_bench.KINDS)}")
         out = Path(a.out)
         out.mkdir(parents=True, exist_ok=True)
         partial = out / "scan_results.partial.jsonl"
@@ -503,7 +504,8 @@ def _parser() -> argparse.ArgumentParser:
     bs.add_argument("--names", default="", help="comma-separated subset of shape names")
     bs.add_argument("--limit", type=int, default=0, help="only the first N shapes")
     bs.add_argument("--kinds", default="view,frame,merged", help="view (camera away from the origin), frame "
-                                                                "(stored in the camera's frame), merged")
+                                                                "(stored in the camera's frame), merged; vlp16, "
+                                                                "os64 (a spinning LiDAR's sweep of a room)")
     bs.add_argument("--merged", type=int, default=3, help="views in a merged scan")
     bs.add_argument("--estimators", default="o3d-mst,o3d-cam,init,init-vp,ocmg,ocmg-vp")
     bs.add_argument("--real", default="", help="folder of real scans (.pcd with a VIEWPOINT)")

@@ -9,7 +9,9 @@ Pipeline, all in float64 on a recentred, unit-diagonal copy of the points:
    as without them, and each takes its nearest other point's normal;
 2. the neighbourhood size ``k`` comes from the data: a noise statistic
    (thickness of small neighbourhoods, :func:`noise_statistic`) is mapped to
-   ``k`` by a rule fitted on the train split (:func:`choose_k`);
+   ``k`` by a rule fitted on the train split (:func:`choose_k`), doubled
+   where many neighbourhoods of that many points lie along lines rather than
+   across a surface (:func:`widen_k`: the scanlines of a spinning LiDAR);
 3. PCA normals with Open3D's KD-tree (``estimate_normals``); a connected
    component more than 1e4 times smaller than the cloud is estimated again in
    its own frame (Open3D's one-pass covariance loses its digits there);
@@ -71,8 +73,8 @@ from scipy.spatial import cKDTree
 from ._validation import as_points, as_view_rays, check_seed, check_spans_plane, is_integral
 from .viewpoint import OrientationWarning, face, origin_is_sensor
 
-__all__ = ["InitInfo", "noise_statistic", "choose_k", "repair_signs", "isolated_points", "estimate_initial_normals",
-           "initial_normals"]
+__all__ = ["InitInfo", "noise_statistic", "choose_k", "neighbourhood_spread", "widen_k", "repair_signs",
+           "isolated_points", "estimate_initial_normals", "initial_normals"]
 
 #: Points per component below which neither MST of step 4 runs (:func:`_orient_small` instead).
 _MIN_O3D_COMPONENT = 64
@@ -207,6 +209,13 @@ class InitInfo:
         Points on components that do not enclose a volume.
     poisson_points : int
         Points whose sign the Poisson sign check changed (0 when it did not run).
+    scanlines : bool
+        Many neighbourhoods of :func:`choose_k`'s ``k`` lay along lines (the scanlines of a spinning LiDAR), so
+        :func:`widen_k` raised ``k``, and the origin may pass as a sensor that sees all around (no field of
+        view).
+    sparse_scanlines : bool
+        Scanlines along which most of those neighbourhoods lay (:func:`widen_k`); the refiner then keeps these
+        normals (see :func:`ocmg_o3d.refine_normals_array`).
     """
 
     k: int
@@ -220,6 +229,8 @@ class InitInfo:
     orientation: str = "outward"
     open_points: int = 0
     poisson_points: int = 0
+    scanlines: bool = False
+    sparse_scanlines: bool = False
 
 
 def _wall_neighbors(tree: cKDTree, points: np.ndarray, rows: np.ndarray) -> np.ndarray:
@@ -291,6 +302,96 @@ def choose_k(stat: float, n_points: int) -> int:
 
 # fitted on the train split, see choose_k
 _K_LOG_A, _K_B = 6.86, 1.89
+#: a neighbourhood whose spread (:func:`neighbourhood_spread`) is below this lies along a line
+_LINE_SPREAD = 0.2
+#: a cloud more than this share of whose neighbourhoods lie along lines has scanlines (a spinning LiDAR's rings;
+#: 0.24-0.27 of them on simulated Ouster OS1-64 sweeps at 12 neighbours, 0.79-0.84 on VLP-16 ones); at most 0.004
+#: on the test split's clouds, virtual depth-camera scans and real Kinect frames (BENCHMARKS.md section 7)
+_SCANLINE_SHARE = 0.1
+#: ... and its ``k`` is doubled again while the median neighbourhood spread is below this (0.14 at 12 neighbours
+#: on the VLP-16 sweeps, 0.74 at 24; at least 0.70 on every other cloud measured)
+_MIN_SPREAD = 0.4
+
+
+def neighbourhood_spread(points: np.ndarray, k: int, *, seed: int = 0, n_queries: int = 2000,
+                         tree: cKDTree | None = None) -> np.ndarray:
+    """Spread of ``k``-point neighbourhoods across their main direction, for ``n_queries`` random points.
+
+    For the queries of :func:`noise_statistic` (the same ``seed``), with
+    ``l0 <= l1 <= l2`` the eigenvalues of the covariance of their ``k``
+    nearest neighbours, ``sqrt(l1 / l2)``: about 0.7 (median) where the
+    points are spread evenly over a surface, near 0 where a neighbourhood
+    lies along one line (a scanline of a spinning LiDAR, its points far
+    closer along the line than across). Scale invariant.
+
+    Parameters
+    ----------
+    points : ndarray, shape (N, 3), float64
+        Distinct points.
+    k : int
+    seed : int, default 0
+    n_queries : int, default 2000
+    tree : scipy.spatial.cKDTree, optional
+        A tree of ``points`` (built here if not given).
+
+    Returns
+    -------
+    ndarray, shape (min(N, n_queries),), float64
+    """
+    n = len(points)
+    k = min(int(k), n)
+    rng = np.random.default_rng(seed)
+    q = rng.choice(n, size=min(n, n_queries), replace=False)
+    _, nb = (cKDTree(points) if tree is None else tree).query(points[q], k=k)
+    x = points[nb.reshape(len(q), k)]
+    x = x - x.mean(axis=1, keepdims=True)
+    ev = np.linalg.eigvalsh(np.einsum("nki,nkj->nij", x, x) / k)
+    return np.sqrt(np.clip(ev[:, 1], 0, None) / np.where(ev[:, 2] > 0, ev[:, 2], np.inf))
+
+
+def widen_k(points: np.ndarray, k: int, *, seed: int = 0,
+            tree: cKDTree | None = None) -> tuple[int, bool, bool]:
+    """``k`` for a cloud with scanlines, whether it has them, and whether they are sparse.
+
+    A cloud has scanlines when more than 10 % of its ``k``-point neighbourhoods lie along lines
+    (:func:`neighbourhood_spread` below 0.2). A plane fitted to points along a line turns freely about it, so
+    ``k`` is then doubled, and doubled again while the median spread is below 0.4, up to :func:`choose_k`'s cap
+    (``min(N / 5, 384)``). Simulated spinning-LiDAR sweeps of a room (BENCHMARKS.md section 7): a VLP-16's
+    rings, far further apart than its points along a ring, give 12-neighbour normals 72 deg off (unoriented
+    RMSE), 11-12 deg at 24; an Ouster OS1-64's, 10.6 deg at 12, 7.4-7.7 at 24. Clouds sampled evenly over
+    their surfaces keep ``k``: at most 0.4 % of their neighbourhoods are line-like.
+
+    Parameters
+    ----------
+    points : ndarray, shape (N, 3), float64
+        Distinct points.
+    k : int
+        The neighbourhood size to start from (:func:`choose_k`).
+    seed : int, default 0
+        Seed of the queries.
+    tree : scipy.spatial.cKDTree, optional
+        A tree of ``points``.
+
+    Returns
+    -------
+    k : int
+    scanlines : bool
+    sparse : bool
+        Scanlines along which the median neighbourhood of the given ``k`` lies (the VLP-16's, not the OS1-64's).
+    """
+    n = len(points)
+    cap = max(min(12, n), min(n // 5, 384))
+    if k >= cap:
+        return int(k), False, False
+    tree = cKDTree(points) if tree is None else tree
+    spread = neighbourhood_spread(points, k, seed=seed, tree=tree)
+    if float((spread < _LINE_SPREAD).mean()) <= _SCANLINE_SHARE:
+        return int(k), False, False
+    sparse = float(np.median(spread)) < _MIN_SPREAD
+    k = min(2 * k, cap)
+    while k < cap and float(np.median(neighbourhood_spread(points, k, seed=seed, tree=tree))) < _MIN_SPREAD:
+        k = min(2 * k, cap)
+    return int(k), True, sparse
 
 
 def _knn_graph(points: np.ndarray, k: int):
@@ -552,7 +653,7 @@ def estimate_initial_normals(points, *, viewpoint=None, k: int | None = None, k_
         (:func:`_shadow_side`: a sensor sees no shadows of its own).
     k : int, optional
         PCA neighbourhood size. Default: chosen from the data
-        (:func:`noise_statistic`, :func:`choose_k`).
+        (:func:`noise_statistic`, :func:`choose_k`, :func:`widen_k`).
     k_mst : int, optional
         Neighbourhood size of the MST graph. Default 10.
     k_orient : int, optional
@@ -760,8 +861,9 @@ def _initial_normals(pts: np.ndarray, *, k: int | None = None, k_mst: int | None
     stat = float("nan")
     if k is None or ((sign_repair or poisson_signs) and rays is None):
         stat = noise_statistic(uq, seed=seed)
+    scanlines = sparse_lines = False
     if k is None:
-        k = choose_k(stat, n)
+        k, scanlines, sparse_lines = widen_k(uq, choose_k(stat, n), seed=seed, tree=tree)
     k = int(min(k, n))
     # the default guide size is capped like k (a fifth of a small cloud); an explicit one is kept
     k_orient = int(min(k_orient, n) if k_orient is not None else min(_K_ORIENT, max(k, n // 5)))
@@ -794,7 +896,8 @@ def _initial_normals(pts: np.ndarray, *, k: int | None = None, k_mst: int | None
     if rays is not None:
         # a sensor saw every point: each normal faces its own sensor (Open3D's towards-camera rule, per point)
         out = face(normals[inverse], rays)
-        info = InitInfo(k, k_mst, stat, n, int(n_comp), 0, 0, orientation="viewpoint")
+        info = InitInfo(k, k_mst, stat, n, int(n_comp), 0, 0, orientation="viewpoint", scanlines=scanlines,
+                        sparse_scanlines=sparse_lines)
         return _Oriented(out, info, rays, np.zeros(len(pts), dtype=bool))
 
     guide = normals.copy() if k_orient == k else own_frames(_pca_o3d(uq, max(k_orient, 3)), k_orient)
@@ -917,7 +1020,8 @@ def _initial_normals(pts: np.ndarray, *, k: int | None = None, k_mst: int | None
     # within a component (five_people.pcd at 100K / 200K points, two draws each: its largest component 31 % facing
     # the camera; the share per component 0.759 / 0.838 / 0.780 / 0.747, per region 0.841 / 0.933 / 0.901 / 0.905)
     regions = _sign_regions(uq, seen, label, nbrs)
-    ok, stats = origin_is_sensor(uq, seen, area, regions, origin=origin)
+    # scanlines (a spinning LiDAR, its frames stored in its own frame) are seen from all around: no field of view
+    ok, stats = origin_is_sensor(uq, seen, area, regions, origin=origin, panoramic=scanlines)
     if ok and origin_rule and reclosed.any():
         closed[reclosed] = False
         open_pts = ~closed[label]
@@ -972,7 +1076,8 @@ def _initial_normals(pts: np.ndarray, *, k: int | None = None, k_mst: int | None
             OrientationWarning, stacklevel=4)  # the caller of estimate_initial_normals / initial_normals
     out = normals[inverse]
     info = InitInfo(k, k_mst, stat, n, int(n_comp), flipped, repaired, orientation=orientation,
-                    open_points=int(open_pts[inverse].sum()), poisson_points=checked)
+                    open_points=int(open_pts[inverse].sum()), poisson_points=checked, scanlines=scanlines,
+                    sparse_scanlines=sparse_lines)
     return _Oriented(out, info, out_rays, guess[inverse], None if across is None or (across > 0).all() else
                      across[inverse], closed[label][inverse], view)
 

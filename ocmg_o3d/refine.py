@@ -443,6 +443,7 @@ def _refine_cloud(pts, init, net, mode, batch_size, seed, flip_margin, progress,
             res[-1][iso] = 0.0
         return res
     guess = across = view = oriented = None
+    sparse_lines = False  # most neighbourhoods along a spinning LiDAR's scanlines (initializer.widen_k)
     one_view = False  # open points without a sensor that one sensor could have seen (a depth frame, sensor unknown)
     check = False  # the Poisson check of the refined signs (noisy closed clouds, built-in initialiser)
     if init is None:
@@ -454,6 +455,7 @@ def _refine_cloud(pts, init, net, mode, batch_size, seed, flip_margin, progress,
         one_view = oriented.view is not None and oriented.view[0]
         if one_view and not parts:  # the place found stands in for the view's sensor, up to the global sign
             view = (oriented.view[1]["place"], oriented.view[1]["side"])
+        sparse_lines = oriented.info.sparse_scanlines
         if across is not None:
             # the selector and the network see the sides of thin walls agreeing, as the MST left them and as in
             # training (on the clean narrow gap of BENCHMARKS.md section 4r, unoriented 6.41 with the walls'
@@ -463,6 +465,18 @@ def _refine_cloud(pts, init, net, mode, batch_size, seed, flip_margin, progress,
         # nor where the walls' pass reversed a side: its coarse surface does not resolve a thin wall (the clean
         # hollow sphere of BENCHMARKS.md section 4r: 0.1 % of the points reversed, oriented 2.03 -> 4.83)
         check = check and oriented.across is None
+    elif not parts:  # the caller's initial normals: the same test on its points
+        from .initializer import choose_k, noise_statistic, widen_k
+
+        uq = np.unique(pts, axis=0)
+        sparse_lines = widen_k(uq, choose_k(noise_statistic(uq, seed=seed), len(uq)), seed=seed)[2]
+    if sparse_lines and not parts:  # (parts, which return votes, are not gated; no caller asks for them)
+        # most neighbourhoods along scanlines (a VLP-16's sweep): the selector's fits of 16-32 points and the
+        # network's patches lie along one ring, unlike anything they were trained on, and turn the initial normals
+        # (simulated sweeps of a room, unoriented RMSE 11.6 -> 32.6; on an OS1-64's denser rings they gain, 7.5 ->
+        # 6.9; BENCHMARKS.md section 7); they are kept, with no confidence but the sensor's
+        return _apply_sensor(oriented.normals.copy() if oriented is not None else init.copy(),
+                             np.zeros(len(pts)) if confidence else None, rays, guess, points=pts, view=view)
     cfg = net.config
     cloud = prepared_cloud(pts, init)
     final = None  # points whose scan selector's normal is final (config scan_selector_final)

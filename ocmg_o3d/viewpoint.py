@@ -68,7 +68,7 @@ MIN_NOT_GRAZING = 0.75
 
 
 def origin_is_sensor(points: np.ndarray, normals: np.ndarray, area: np.ndarray, label: np.ndarray,
-                     origin: np.ndarray | None = None) -> tuple[bool, dict]:
+                     origin: np.ndarray | None = None, *, panoramic: bool = False) -> tuple[bool, dict]:
     """Whether ``origin`` (default 0) passes as the sensor of a cloud stored in its frame.
 
     A cloud stored in its sensor's frame (depth frames, scanner exports) is seen from the origin. That
@@ -85,6 +85,9 @@ def origin_is_sensor(points: np.ndarray, normals: np.ndarray, area: np.ndarray, 
     centre fails (2), a survey tile fails (3). Not told apart: one view of a convex object stored around
     its own centre passes (from there its visible cap is one-sided and narrow) and is then turned
     inward; give such views their viewpoint (BENCHMARKS.md section 7 counts how often this happens).
+
+    ``panoramic=True`` drops check (2): a spinning LiDAR sees all around it (the initialiser passes it for
+    clouds with scanlines, :func:`ocmg_o3d.initializer.widen_k`).
 
     Returns
     -------
@@ -114,7 +117,7 @@ def origin_is_sensor(points: np.ndarray, normals: np.ndarray, area: np.ndarray, 
     m_len = float(np.linalg.norm(m))
     half = float(np.percentile(np.degrees(np.arccos(np.clip(u @ (m / (m_len or 1.0)), -1, 1))), 95))
     distance = float(np.linalg.norm((points * w[:, None]).sum(axis=0) - o)) / diag
-    ok = (one_sided >= ONE_SIDED and half <= CAMERA_HALF_ANGLE and distance <= MAX_DISTANCE
+    ok = (one_sided >= ONE_SIDED and (panoramic or half <= CAMERA_HALF_ANGLE) and distance <= MAX_DISTANCE
           and not_grazing >= MIN_NOT_GRAZING)
     return ok, {"one_sided": one_sided, "half_angle_95": half, "mean_direction": m_len, "distance": distance,
                 "not_grazing": not_grazing}

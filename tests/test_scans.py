@@ -623,3 +623,108 @@ def test_image_holes_measure_a_square_hole_in_a_sheet():
     share = _image_holes(cut, place)
     # (measured 0.0363: the hole's 133 x 133 spacings in cells of 3, less a rim of partly filled cells)
     assert 0.03 < share < 0.041, f"a square hole of 4 % of the sheet measured {share:.4f} of its image"
+
+
+# --- spinning LiDAR (scanlines) -------------------------------------------------------------------------------
+
+def _unoriented_rmse(n, truth):
+    e = np.degrees(np.arccos(np.clip(np.abs(np.einsum("ij,ij->i", n, truth)), 0, 1)))
+    return float(np.sqrt((e ** 2).mean()))
+
+
+@pytest.fixture(scope="module")
+def sweeps():
+    """One sweep of each simulated LiDAR over a room with a sphere on its floor, in the sensor's frame."""
+    sv, sf = scans.room_scene([_mesh("sphere")], seed=5)
+    return {k: scans.to_sensor_frame(scans.lidar_scan(sv, sf, lidar=k, seed=6)) for k in scans.LIDARS}
+
+
+def test_lidar_sweep_truth_faces_its_sensor_and_marks_the_object(sweeps):
+    for kind, s in sweeps.items():
+        assert scans.facing(s.normals, s.points, s.sensors) == 100.0, kind
+        assert np.allclose(s.sensors, 0.0), kind
+        # the sphere (radius 0.75 m, 2.5-4 m out) is a small part of a sweep of the whole room
+        share = s.on_object.mean()
+        assert 0.005 < share < 0.2, f"{kind}: {share:.3f} of the points on the sphere"
+        # its points are those within 0.75 m (+ noise) of its centre
+        c = s.points[s.on_object].mean(axis=0)
+        assert np.linalg.norm(s.points[s.on_object] - c, axis=1).max() < 0.85, kind
+    assert len(sweeps["os64"].points) > 2 * len(sweeps["vlp16"].points)
+    with pytest.raises(ValueError, match="lidar must be one of"):
+        scans.lidar_scan(*scans.room_scene([]), lidar="hdl64")
+
+
+def test_widen_k_keeps_k_on_clouds_sampled_over_their_surface(views):
+    from ocmg_o3d.initializer import widen_k
+
+    rng = np.random.default_rng(0)
+    ball = rng.normal(size=(20_000, 3))
+    ball /= np.linalg.norm(ball, axis=1, keepdims=True)
+    assert widen_k(ball, 12) == (12, False, False)
+    # a depth camera's pixels are as close across its rows as along them
+    assert widen_k(np.unique(views["frame"].points, axis=0), 12) == (12, False, False)
+
+
+def test_vlp16_sweep_widens_k_and_faces_the_origin_without_a_viewpoint(sweeps):
+    import open3d as o3d
+
+    s = sweeps["vlp16"]
+    n, info, _ = _init(s.points)
+    assert info.scanlines and info.sparse_scanlines, info
+    assert info.k >= 24, info.k
+    # planes through 12 points of one ring turn freely about it: Open3D's 12-neighbour PCA is far off
+    pcd = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(s.points))
+    pcd.estimate_normals(o3d.geometry.KDTreeSearchParamKNN(12))
+    k12 = _unoriented_rmse(np.asarray(pcd.normals), s.normals)
+    ours = _unoriented_rmse(n, s.normals)
+    assert k12 > 40 and ours < 15, f"unoriented RMSE {ours:.1f} deg (Open3D k=12: {k12:.1f}); bar 15"
+    # a spinning LiDAR sees all around it: the origin passes as its sensor, the room is not turned inside out
+    f = scans.facing(n, s.points, s.sensors)
+    assert f >= 99.5, f"{f:.2f} % of the points face the sensor; bar 99.5"
+
+
+def test_refine_keeps_the_initial_normals_of_a_vlp16_sweep(sweeps):
+    s = sweeps["vlp16"]
+    n, _, _ = _init(s.points)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", oc.OrientationWarning)
+        r, conf = oc.refine_normals_array(s.points)
+        given = oc.refine_normals_array(s.points, init=n, return_confidence=False)
+    assert np.array_equal(r, n), f"{(r != n).any(axis=1).mean():.3f} of the normals changed"
+    assert np.isfinite(conf).all() and ((conf >= 0) & (conf <= 1)).all()
+    # a user's own initial normals of such a sweep are kept too (up to facing)
+    assert _unoriented_rmse(given, n) < 1e-6
+
+
+def test_os64_sweep_widens_k_and_the_network_gains(sweeps):
+    s = sweeps["os64"]
+    n, info, _ = _init(s.points)
+    assert info.scanlines and not info.sparse_scanlines, info
+    assert info.k >= 24, info.k
+    f = scans.facing(n, s.points, s.sensors)
+    assert f >= 99.5, f"{f:.2f} % of the points face the sensor; bar 99.5"
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", oc.OrientationWarning)
+        r = oc.refine_normals_array(s.points, return_confidence=False)
+    before, after = _unoriented_rmse(n, s.normals), _unoriented_rmse(r, s.normals)
+    assert after <= before, f"refined unoriented RMSE {after:.2f} deg, initial {before:.2f}"
+    assert scans.facing(r, s.points, s.sensors) >= 99.5
+
+
+def test_scan_bench_lidar_kinds(monkeypatch):
+    from ocmg_o3d.eval import scan_bench
+
+    class Ball:
+        name = "ball"
+
+        def arrays(self):
+            return _mesh("sphere")
+
+    rows = scan_bench.run_scan_benchmark([Ball()], ["init"], kinds=("vlp16",), progress=False)
+    assert [r["kind"] for r in rows] == ["vlp16"]
+    assert rows[0]["facing"] >= 99.5 and 0 < rows[0]["rmse_u_object"] < rows[0]["rmse_u"] + 30
+    table = scan_bench.scan_table(rows)
+    assert "**vlp16**" in table and "the mesh's points" in table
+    # the CLI accepts the LiDAR kinds and names the ones it does not know
+    out = _run("bench-scans", "--kinds", "vlp16,hdl64", "--shapes", "test")
+    assert out.returncode != 0 and "hdl64" in out.stderr and "vlp16" in out.stderr

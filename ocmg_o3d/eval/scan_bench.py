@@ -6,7 +6,11 @@ Kinds of virtual scan, per mesh (:mod:`ocmg_o3d.eval.scans`):
 - ``frame``: the same frame moved into its camera's frame (camera at the origin, as depth frames
   and scanner exports are stored);
 - ``merged``: ``--merged`` frames from other seeded positions, concatenated, each point keeping its
-  sensor.
+  sensor;
+- ``vlp16``, ``os64``: one sweep of a spinning LiDAR (:func:`ocmg_o3d.eval.scans.lidar_scan`) 1.2 m above
+  the floor of a 16 x 12 x 3 m room in which the mesh stands (0.75 m bounding-sphere radius, 2.5-4 m away),
+  stored in the sensor's frame (sensor at the origin), as such scanners write their sweeps; not subsampled.
+  Their rows also give the unoriented RMSE on the mesh's points alone (the room's walls are most of a sweep).
 
 Estimators (``-vp``: given the sensor position, per point for merged scans):
 
@@ -38,6 +42,8 @@ __all__ = ["ESTIMATORS", "run_scan_benchmark", "run_real_scans", "scan_table"]
 
 ESTIMATORS = ("o3d-mst", "o3d-cam", "init", "init-vp", "ocmg", "ocmg-vp")
 KINDS = ("view", "frame", "merged")
+#: kinds of scan that are sweeps of a spinning LiDAR (not in the default ``--kinds``)
+LIDAR_KINDS = ("vlp16", "os64")
 
 
 def _o3d_pca(points: np.ndarray, k: int):
@@ -92,29 +98,43 @@ def _angles(n: np.ndarray, truth: np.ndarray) -> np.ndarray:
 def _score(name, kind, shape, n, scan, seconds):
     e = _angles(n, scan.normals)
     eu = np.minimum(e, 180.0 - e)
-    return {"estimator": name, "kind": kind, "shape": shape, "n_points": len(n), "seconds": seconds,
-            "rmse_u": float(np.sqrt((eu ** 2).mean())), "rmse_o": float(np.sqrt((e ** 2).mean())),
-            "facing": scans.facing(n, scan.points, scan.sensors),
-            "wrong_regions": scans.wrong_region_fraction(scan.points, n, scan.sensors)}
+    row = {"estimator": name, "kind": kind, "shape": shape, "n_points": len(n), "seconds": seconds,
+           "rmse_u": float(np.sqrt((eu ** 2).mean())), "rmse_o": float(np.sqrt((e ** 2).mean())),
+           "facing": scans.facing(n, scan.points, scan.sensors),
+           "wrong_regions": scans.wrong_region_fraction(scan.points, n, scan.sensors)}
+    if scan.on_object is not None and scan.on_object.any():
+        row["rmse_u_object"] = float(np.sqrt((eu[scan.on_object] ** 2).mean()))
+    return row
 
 
-def make_scans(shape, *, merged: int = 3, seed: int = 0, max_points: int | None = None) -> dict:
-    """The three kinds of virtual scan of one mesh (see the module docstring), seeded by shape name."""
+def make_scans(shape, *, merged: int = 3, seed: int = 0, max_points: int | None = None,
+               kinds: Sequence[str] = KINDS) -> dict:
+    """The virtual scans of one mesh of ``kinds`` (see the module docstring), seeded by shape name.
+
+    ``max_points`` subsamples the depth-camera kinds; LiDAR sweeps are kept whole (their ring structure is the
+    point)."""
     from .protocol import shape_seed
 
     v, f = shape.arrays()
     rng = np.random.default_rng(shape_seed(shape.name, seed))
     pos = scans.view_positions(1 + merged, rng)
     base = shape_seed(shape.name, seed) % (2 ** 31)
-    view = scans.virtual_scan(v, f, pos[0], seed=base, name=shape.name)
-    out = {"view": view, "frame": scans.to_sensor_frame(view)}
-    if merged:
+    out = {}
+    if {"view", "frame"} & set(kinds):
+        view = scans.virtual_scan(v, f, pos[0], seed=base, name=shape.name)
+        out.update(view=view, frame=scans.to_sensor_frame(view))
+    if merged and "merged" in kinds:
         out["merged"] = scans.merged_scan(v, f, pos[1:], seed=base + 1, name=shape.name)
     if max_points:
         for k, s in out.items():
             if len(s.points) > max_points:
                 idx = np.sort(np.random.default_rng(base).choice(len(s.points), max_points, replace=False))
                 out[k] = scans.Scan(s.name, s.points[idx], s.normals[idx], s.sensors[idx])
+    lidars = [k for k in LIDAR_KINDS if k in kinds]
+    if lidars:
+        sv, sf = scans.room_scene([(v, f)], seed=base + 2)
+        for k in lidars:
+            out[k] = scans.to_sensor_frame(scans.lidar_scan(sv, sf, lidar=k, seed=base + 3, name=shape.name))
     return out
 
 
@@ -126,7 +146,8 @@ def run_scan_benchmark(shapes: Sequence, estimators: Sequence[str] = ESTIMATORS,
 
     rows = []
     for shape in tqdm(shapes, desc="scan shapes", disable=not progress):
-        sc = make_scans(shape, merged=merged if "merged" in kinds else 0, seed=seed, max_points=max_points)
+        sc = make_scans(shape, merged=merged if "merged" in kinds else 0, seed=seed, max_points=max_points,
+                        kinds=kinds)
         for kind in kinds:
             scan = sc[kind]
             for name in estimators:
@@ -175,13 +196,15 @@ def scan_table(rows: list[dict]) -> str:
     """Markdown: per kind, per estimator, the means over shapes (and, without a viewpoint, how often
     the global sign came out right: facing > 50 %)."""
     out = []
-    for kind in [k for k in (*KINDS, "real") if any(r["kind"] == k for r in rows)]:
+    for kind in [k for k in (*KINDS, *LIDAR_KINDS, "real") if any(r["kind"] == k for r in rows)]:
         rk = [r for r in rows if r["kind"] == kind]
         names = list(dict.fromkeys(r["estimator"] for r in rk))
         virtual = kind != "real"
+        objects = any("rmse_u_object" in r for r in rk)
         out.append(f"\n**{kind}** ({len(set(r['shape'] for r in rk))} scans, "
                    f"{np.mean([r['n_points'] for r in rk]) / 1000:.0f}K points on average)\n")
         head = "| estimator | " + ("unoriented RMSE | oriented RMSE | " if virtual else "") + \
+               ("unoriented RMSE, the mesh's points (scans that hit it) | " if objects else "") + \
                "facing % (mean) | facing % (worst) | global sign right | wrong regions % | s / scan |"
         out.append(head)
         out.append("|" + "---|" * (head.count("|") - 1))
@@ -191,6 +214,9 @@ def scan_table(rows: list[dict]) -> str:
             cells = [name]
             if virtual:
                 cells += [f"{np.mean([x['rmse_u'] for x in r]):.2f}", f"{np.mean([x['rmse_o'] for x in r]):.2f}"]
+            if objects:
+                hit = [x["rmse_u_object"] for x in r if "rmse_u_object" in x]
+                cells.append(f"{np.mean(hit):.2f} ({len(hit)})" if hit else "-")
             cells += [f"{np.mean([x['facing'] for x in r]):.2f}", f"{min(x['facing'] for x in r):.2f}",
                       f"{right} / {len(r)}", f"{np.mean([x['wrong_regions'] for x in r]):.2f}",
                       f"{np.mean([x['seconds'] for x in r]):.1f}"]

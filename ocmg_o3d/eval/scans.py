@@ -10,6 +10,13 @@ the depth, and lateral ``0.8`` px (``0.8 z / f`` metres) across it. Rays
 more than 80 degrees off the surface normal return nothing (as a real
 sensor). A merged multi-view scan concatenates several views, each point
 keeping its sensor's position.
+
+A *spinning LiDAR* sweep (:func:`lidar_scan`) casts rings of rays from a
+multi-beam scanner (:data:`LIDARS`: a Velodyne VLP-16's 16 beams 2 degrees
+apart, an Ouster OS1-64's 64 beams 0.7 degrees apart) over a scene
+(:func:`room_scene`: a room with meshes standing on its floor), with range
+noise along the rays. Its points lie far closer along a ring than across
+rings (45 times on the floor 5 m out for the VLP-16).
 """
 
 from __future__ import annotations
@@ -19,7 +26,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 __all__ = ["Scan", "virtual_scan", "merged_scan", "view_positions", "to_sensor_frame", "facing",
-           "wrong_region_fraction", "OBJECT_RADIUS", "DISTANCE"]
+           "wrong_region_fraction", "lidar_scan", "room_scene", "LIDARS", "OBJECT_RADIUS", "DISTANCE"]
 
 #: bounding-sphere radius the mesh is scaled to, and camera distance from its centre (metres): the
 #: object then fills most of the 640 x 480 image at f = 525 px (half the image height is 0.46 m at 1 m)
@@ -43,12 +50,15 @@ class Scan:
         Truth: the outward normal of the face each ray hit.
     sensors : ndarray (N, 3) float64
         The position of the camera that saw each point.
+    on_object : ndarray (N,) bool or None
+        For scenes (:func:`lidar_scan`): the points on the meshes placed in the room (not its walls).
     """
 
     name: str
     points: np.ndarray = field(repr=False)
     normals: np.ndarray = field(repr=False)
     sensors: np.ndarray = field(repr=False)
+    on_object: np.ndarray | None = field(default=None, repr=False)
 
 
 def _normalised(vertices: np.ndarray) -> np.ndarray:
@@ -145,6 +155,114 @@ def merged_scan(vertices: np.ndarray, faces: np.ndarray, positions, *, seed: int
                 np.concatenate([s.sensors for s in parts]))
 
 
+#: spinning LiDARs: beams, lowest and highest beam elevation (degrees), azimuth step (degrees), range noise
+#: sigma (metres; both makers give an accuracy of +-3 cm, taken as 2 sigma)
+LIDARS = {"vlp16": (16, -15.0, 15.0, 0.2, 0.015), "os64": (64, -22.5, 22.5, 0.35, 0.015)}
+#: the room of :func:`room_scene`: half its length and width, its height (metres), and the sensor's height
+ROOM = (8.0, 6.0, 3.0)
+SENSOR_HEIGHT = 1.2
+
+
+def room_scene(meshes, *, seed: int = 0, radius: float = 0.75, distance=(2.5, 4.0)):
+    """A room (:data:`ROOM`, its floor at z = 0, faces wound inward) with ``meshes`` standing on its floor.
+
+    Each mesh is centred, scaled to a ``radius`` m bounding sphere, turned about the vertical by a seeded
+    angle and set on the floor at a seeded distance in ``distance`` (metres) from the room's centre, the
+    meshes spread evenly around it.
+
+    Parameters
+    ----------
+    meshes : sequence of (vertices (V, 3), faces (F, 3))
+        Outward-wound triangle meshes.
+    seed : int, default 0
+    radius : float, default 0.75
+    distance : (float, float), default (2.5, 4.0)
+
+    Returns
+    -------
+    vertices : ndarray (V, 3) float64
+    faces : ndarray (F, 3) int64
+        The room's 12 triangles first.
+    """
+    rng = np.random.default_rng(seed)
+    x, y, h = ROOM
+    verts = [np.array([[-x, -y, 0], [x, -y, 0], [x, y, 0], [-x, y, 0],
+                       [-x, -y, h], [x, -y, h], [x, y, h], [-x, y, h]], dtype=np.float64)]
+    faces = [np.array([[0, 1, 2], [0, 2, 3], [4, 6, 5], [4, 7, 6], [0, 4, 5], [0, 5, 1],
+                       [1, 5, 6], [1, 6, 2], [2, 6, 7], [2, 7, 3], [3, 7, 4], [3, 4, 0]], dtype=np.int64)]
+    offset = 8
+    start = rng.uniform(0.0, 2.0 * np.pi)
+    for i, (v, f) in enumerate(meshes):
+        v = _normalised(np.asarray(v, dtype=np.float64)) * (radius / OBJECT_RADIUS)
+        a = rng.uniform(0.0, 2.0 * np.pi)
+        rot = np.array([[np.cos(a), -np.sin(a), 0.0], [np.sin(a), np.cos(a), 0.0], [0.0, 0.0, 1.0]])
+        v = v @ rot.T
+        v[:, 2] -= v[:, 2].min()
+        ang = start + 2.0 * np.pi * i / max(len(meshes), 1)
+        v[:, :2] += rng.uniform(*distance) * np.array([np.cos(ang), np.sin(ang)])
+        verts.append(v)
+        faces.append(np.asarray(f, dtype=np.int64) + offset)
+        offset += len(v)
+    return np.concatenate(verts), np.concatenate(faces)
+
+
+def lidar_scan(vertices: np.ndarray, faces: np.ndarray, position=(0.0, 0.0, SENSOR_HEIGHT), *,
+               lidar: str = "vlp16", seed: int = 0, noise: bool = True, room_faces: int = 12,
+               name: str = "") -> Scan:
+    """One sweep of a spinning multi-beam LiDAR (:data:`LIDARS`) at ``position`` over a scene, in metres as given.
+
+    Every beam's ray is cast at every azimuth step; rays that miss, or meet the surface more than 80 degrees
+    off its normal, return nothing. Noise: Gaussian range noise along the ray.
+
+    Parameters
+    ----------
+    vertices : ndarray (V, 3), faces : ndarray (F, 3)
+        The scene (:func:`room_scene`), outward-wound (the room inward).
+    position : array_like (3,), default (0, 0, 1.2)
+    lidar : str, default "vlp16"
+        A key of :data:`LIDARS`.
+    seed : int, default 0
+        Seeds the noise.
+    noise : bool, default True
+    room_faces : int, default 12
+        The scene's first faces that are not objects (:attr:`Scan.on_object`).
+    name : str
+
+    Returns
+    -------
+    Scan
+        ``sensors`` the position for every point.
+    """
+    import open3d as o3d
+
+    if lidar not in LIDARS:
+        raise ValueError(f"lidar must be one of {sorted(LIDARS)}; got {lidar!r}")
+    beams, lo, hi, step, sigma = LIDARS[lidar]
+    pos = np.asarray(position, dtype=np.float64)
+    v = np.asarray(vertices, dtype=np.float64)
+    f = np.asarray(faces, dtype=np.int64)
+    el, az = np.meshgrid(np.radians(np.linspace(lo, hi, beams)), np.radians(np.arange(0.0, 360.0, step)),
+                         indexing="ij")
+    unit = np.stack([np.cos(el) * np.cos(az), np.cos(el) * np.sin(az), np.sin(el)], axis=-1).reshape(-1, 3)
+    scene = o3d.t.geometry.RaycastingScene()
+    scene.add_triangles(o3d.core.Tensor(v.astype(np.float32)), o3d.core.Tensor(f.astype(np.uint32)))
+    rays = np.concatenate([np.broadcast_to(pos, unit.shape), unit], axis=1).astype(np.float32)
+    hit = scene.cast_rays(o3d.core.Tensor(rays))
+    t = hit["t_hit"].numpy().astype(np.float64)
+    ok = np.isfinite(t)
+    fid = hit["primitive_ids"].numpy()[ok].astype(np.int64)
+    unit, t = unit[ok], t[ok]
+    tri = v[f[fid]]
+    nrm = np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])
+    nrm /= np.maximum(np.linalg.norm(nrm, axis=1, keepdims=True), np.finfo(float).tiny)
+    keep = np.abs(np.einsum("ij,ij->i", unit, nrm)) >= np.cos(np.radians(MAX_INCIDENCE_DEG))
+    unit, t, nrm, fid = unit[keep], t[keep], nrm[keep], fid[keep]
+    if noise:
+        t = t + np.random.default_rng(seed).normal(size=len(t)) * sigma
+    pts = pos + unit * t[:, None]
+    return Scan(name, pts, nrm, np.broadcast_to(pos, pts.shape).copy(), fid >= room_faces)
+
+
 def to_sensor_frame(scan: Scan) -> Scan:
     """A single-view scan moved into its camera's frame (camera at the origin), as depth frames are stored.
 
@@ -153,7 +271,7 @@ def to_sensor_frame(scan: Scan) -> Scan:
     pos = scan.sensors[0]
     if not np.allclose(scan.sensors, pos):
         raise ValueError("to_sensor_frame needs a single-view scan (one sensor)")
-    return Scan(scan.name, scan.points - pos, scan.normals, np.zeros_like(scan.sensors))
+    return Scan(scan.name, scan.points - pos, scan.normals, np.zeros_like(scan.sensors), scan.on_object)
 
 
 def facing(normals: np.ndarray, points: np.ndarray, sensors: np.ndarray) -> float:
