@@ -73,8 +73,8 @@ from scipy.spatial import cKDTree
 from ._validation import as_points, as_view_rays, check_seed, check_spans_plane, is_integral
 from .viewpoint import OrientationWarning, face, origin_is_sensor
 
-__all__ = ["InitInfo", "noise_statistic", "choose_k", "neighbourhood_spread", "widen_k", "repair_signs",
-           "isolated_points", "estimate_initial_normals", "initial_normals"]
+__all__ = ["InitInfo", "noise_statistic", "choose_k", "neighbourhood_spread", "point_spread", "widen_k",
+           "repair_signs", "isolated_points", "estimate_initial_normals", "initial_normals"]
 
 #: Points per component below which neither MST of step 4 runs (:func:`_orient_small` instead).
 _MIN_O3D_COMPONENT = 64
@@ -181,8 +181,8 @@ class InitInfo:
     k_mst : int
         Neighbourhood size of the MST graph.
     noise_statistic : float
-        Value of :func:`noise_statistic` (NaN when ``k`` was given and the
-        sign repair was off).
+        Value of :func:`noise_statistic` (computed also when ``k`` was given: the scanline test of
+        :func:`widen_k` needs it).
     n_unique : int
         Number of distinct points.
     n_components : int
@@ -211,8 +211,9 @@ class InitInfo:
         Points whose sign the Poisson sign check changed (0 when it did not run).
     scanlines : bool
         Many neighbourhoods of :func:`choose_k`'s ``k`` lay along lines (the scanlines of a spinning LiDAR), so
-        :func:`widen_k` raised ``k``, and the origin may pass as a sensor that sees all around (no field of
-        view).
+        :func:`widen_k` raised ``k`` (where it raised it more than twice, ``k`` is twice :func:`choose_k`'s and
+        the points whose neighbourhood is still a line took the wider ``k``'s normal), and the origin may pass
+        as a sensor that sees all around (no field of view).
     sparse_scanlines : bool
         Scanlines along which most of those neighbourhoods lay (:func:`widen_k`); the refiner then keeps these
         normals (see :func:`ocmg_o3d.refine_normals_array`).
@@ -305,11 +306,11 @@ _K_LOG_A, _K_B = 6.86, 1.89
 #: a neighbourhood whose spread (:func:`neighbourhood_spread`) is below this lies along a line
 _LINE_SPREAD = 0.2
 #: a cloud more than this share of whose neighbourhoods lie along lines has scanlines (a spinning LiDAR's rings;
-#: 0.24-0.27 of them on simulated Ouster OS1-64 sweeps at 12 neighbours, 0.79-0.84 on VLP-16 ones); at most 0.004
+#: 0.24-0.27 of them on simulated Ouster OS1-64 sweeps at 12 neighbours, 0.79-0.84 on VLP-16 ones); at most 0.0035
 #: on the test split's clouds, virtual depth-camera scans and real Kinect frames (BENCHMARKS.md section 7)
 _SCANLINE_SHARE = 0.1
-#: ... and its ``k`` is doubled again while the median neighbourhood spread is below this (0.14 at 12 neighbours
-#: on the VLP-16 sweeps, 0.74 at 24; at least 0.70 on every other cloud measured)
+#: its scanlines are sparse (the refiner keeps the initial normals) where the median neighbourhood spread is below
+#: this (0.14 at 12 neighbours on the VLP-16 sweeps; at least 0.70 on every other cloud measured)
 _MIN_SPREAD = 0.4
 
 
@@ -349,17 +350,50 @@ def neighbourhood_spread(points: np.ndarray, k: int, *, seed: int = 0, n_queries
     return np.sqrt(np.clip(ev[:, 1], 0, None) / np.where(ev[:, 2] > 0, ev[:, 2], np.inf))
 
 
+#: where a cloud's scanlines need more than twice :func:`choose_k`'s ``k`` (:func:`widen_k`), the points whose
+#: neighbourhood of twice that ``k`` spreads less than this (:func:`point_spread`) take the wider ``k``'s normal
+_TWO_SCALE_SPREAD = 0.3
+
+
+def point_spread(points: np.ndarray, k: int, *, tree: cKDTree | None = None, chunk: int = 65536) -> np.ndarray:
+    """:func:`neighbourhood_spread` at every point, in chunks of ``chunk`` points.
+
+    Parameters
+    ----------
+    points : ndarray, shape (N, 3), float64
+    k : int
+    tree : scipy.spatial.cKDTree, optional
+    chunk : int, default 65536
+
+    Returns
+    -------
+    ndarray, shape (N,), float64
+    """
+    tree = cKDTree(points) if tree is None else tree
+    k = min(int(k), len(points))
+    out = np.empty(len(points))
+    for a in range(0, len(points), chunk):
+        _, nb = tree.query(points[a:a + chunk], k=k)
+        x = points[nb.reshape(-1, k)]
+        x = x - x.mean(axis=1, keepdims=True)
+        ev = np.linalg.eigvalsh(np.einsum("nki,nkj->nij", x, x) / k)
+        out[a:a + chunk] = np.sqrt(np.clip(ev[:, 1], 0, None) / np.where(ev[:, 2] > 0, ev[:, 2], np.inf))
+    return out
+
+
 def widen_k(points: np.ndarray, k: int, *, seed: int = 0,
             tree: cKDTree | None = None) -> tuple[int, bool, bool]:
     """``k`` for a cloud with scanlines, whether it has them, and whether they are sparse.
 
     A cloud has scanlines when more than 10 % of its ``k``-point neighbourhoods lie along lines
     (:func:`neighbourhood_spread` below 0.2). A plane fitted to points along a line turns freely about it, so
-    ``k`` is then doubled, and doubled again while the median spread is below 0.4, up to :func:`choose_k`'s cap
-    (``min(N / 5, 384)``). Simulated spinning-LiDAR sweeps of a room (BENCHMARKS.md section 7): a VLP-16's
-    rings, far further apart than its points along a ring, give 12-neighbour normals 72 deg off (unoriented
-    RMSE), 11-12 deg at 24; an Ouster OS1-64's, 10.6 deg at 12, 7.4-7.7 at 24. Clouds sampled evenly over
-    their surfaces keep ``k``: at most 0.4 % of their neighbourhoods are line-like.
+    ``k`` is then doubled until no more than 10 % of them do, up to :func:`choose_k`'s cap (``min(N / 5, 384)``).
+    Where that is more than twice ``k``, the initialiser takes twice ``k`` and the wider ``k``'s normal only at the
+    points whose neighbourhood of twice ``k`` spreads less than 0.3 (:func:`point_spread`). Simulated
+    spinning-LiDAR sweeps of a room (BENCHMARKS.md section 7): a VLP-16's rings, far further apart than its
+    points along a ring, give 12-neighbour normals 72 deg off (unoriented RMSE) and need 96 on the far floor; an
+    Ouster OS1-64's, 10.6 deg at 12, 7.4-7.7 at 24. Clouds sampled evenly over their surfaces keep ``k``: at most
+    0.35 % of their neighbourhoods are line-like (the test split, virtual depth-camera scans, real Kinect frames).
 
     Parameters
     ----------
@@ -389,7 +423,8 @@ def widen_k(points: np.ndarray, k: int, *, seed: int = 0,
         return int(k), False, False
     sparse = float(np.median(spread)) < _MIN_SPREAD
     k = min(2 * k, cap)
-    while k < cap and float(np.median(neighbourhood_spread(points, k, seed=seed, tree=tree))) < _MIN_SPREAD:
+    while k < cap and float((neighbourhood_spread(points, k, seed=seed, tree=tree) < _LINE_SPREAD).mean()) > \
+            _SCANLINE_SHARE:
         k = min(2 * k, cap)
     return int(k), True, sparse
 
@@ -858,12 +893,14 @@ def _initial_normals(pts: np.ndarray, *, k: int | None = None, k_mst: int | None
                 out_rays[~iso] = sub.rays
             return _Oriented(normals, replace(sub.info, n_isolated=sub.info.n_isolated + int(iso.sum())),
                              out_rays, guess, across, closed, sub.view)
-    stat = float("nan")
-    if k is None or ((sign_repair or poisson_signs) and rays is None):
-        stat = noise_statistic(uq, seed=seed)
-    scanlines = sparse_lines = False
+    stat = noise_statistic(uq, seed=seed)  # for k, the sign checks and the scanline test (a given k is kept)
+    k0 = choose_k(stat, n)
+    k_lines, scanlines, sparse_lines = widen_k(uq, k0, seed=seed, tree=tree)
+    k_wide = 0  # scanlines too sparse for one k: the points whose k-neighbourhood is a line take k_wide's normal
     if k is None:
-        k, scanlines, sparse_lines = widen_k(uq, choose_k(stat, n), seed=seed, tree=tree)
+        k = k_lines
+        if scanlines and k_lines > 2 * k0:
+            k, k_wide = 2 * k0, k_lines
     k = int(min(k, n))
     # the default guide size is capped like k (a fifth of a small cloud); an explicit one is kept
     k_orient = int(min(k_orient, n) if k_orient is not None else min(_K_ORIENT, max(k, n // 5)))
@@ -890,8 +927,14 @@ def _initial_normals(pts: np.ndarray, *, k: int | None = None, k_mst: int | None
             out[sel] = _pca_o3d(_own_frame(uq[sel]), max(min(size, len(sel)), 3))
         return out
 
+    def two_scales(out: np.ndarray) -> np.ndarray:
+        if k_wide:
+            line = point_spread(uq, k, tree=tree) < _TWO_SCALE_SPREAD
+            out[line] = own_frames(_pca_o3d(uq, k_wide), k_wide)[line]
+        return out
+
     if normals is not None:
-        normals = own_frames(normals, k)
+        normals = two_scales(own_frames(normals, k))
 
     if rays is not None:
         # a sensor saw every point: each normal faces its own sensor (Open3D's towards-camera rule, per point)
@@ -934,7 +977,7 @@ def _initial_normals(pts: np.ndarray, *, k: int | None = None, k_mst: int | None
                 flipped += 1
             guide[sel] = g
         if fine is not None:
-            normals = own_frames(fine.result(), k)
+            normals = two_scales(own_frames(fine.result(), k))
     # the fine normals take the signs of the oriented (smoother) guide normals
     normals = face(normals, guide)
     before = normals.copy()

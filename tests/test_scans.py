@@ -678,9 +678,22 @@ def test_vlp16_sweep_widens_k_and_faces_the_origin_without_a_viewpoint(sweeps):
     k12 = _unoriented_rmse(np.asarray(pcd.normals), s.normals)
     ours = _unoriented_rmse(n, s.normals)
     assert k12 > 40 and ours < 15, f"unoriented RMSE {ours:.1f} deg (Open3D k=12: {k12:.1f}); bar 15"
+    # oriented: at 24 or 30 neighbours the far floor's are one ring, and facing the sensor reverses many of them
+    # (Open3D k=30 towards the sensor ~36 deg); the points still on one ring take a 96-neighbour normal
+    pcd.estimate_normals(o3d.geometry.KDTreeSearchParamKNN(30))
+    pcd.orient_normals_towards_camera_location(np.zeros(3))
+    e30 = np.degrees(np.arccos(np.clip(np.einsum("ij,ij->i", np.asarray(pcd.normals), s.normals), -1, 1)))
+    e = np.degrees(np.arccos(np.clip(np.einsum("ij,ij->i", n, s.normals), -1, 1)))
+    rmse, rmse30 = float(np.sqrt((e ** 2).mean())), float(np.sqrt((e30 ** 2).mean()))
+    assert rmse < 15 and rmse < 0.6 * rmse30, f"oriented RMSE {rmse:.1f} deg (Open3D k=30 to the sensor " \
+                                               f"{rmse30:.1f}); bars 15 and 0.6x"
     # a spinning LiDAR sees all around it: the origin passes as its sensor, the room is not turned inside out
     f = scans.facing(n, s.points, s.sensors)
     assert f >= 99.5, f"{f:.2f} % of the points face the sensor; bar 99.5"
+    # a k of the caller's own is kept, and the scanlines are still found (were not: inside out, 156-164 deg oriented)
+    n48, info48, _ = _init(s.points, k=48)
+    f48 = scans.facing(n48, s.points, s.sensors)
+    assert info48.k == 48 and info48.scanlines and f48 >= 99.5, f"k {info48.k}, {f48:.2f} % facing"
 
 
 def test_refine_keeps_the_initial_normals_of_a_vlp16_sweep(sweeps):
