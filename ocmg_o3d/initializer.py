@@ -215,8 +215,8 @@ class InitInfo:
         the points whose neighbourhood is still a line took the wider ``k``'s normal), and the origin may pass
         as a sensor that sees all around (no field of view).
     sparse_scanlines : bool
-        Scanlines along which most of those neighbourhoods lay (:func:`widen_k`); the refiner then keeps these
-        normals (see :func:`ocmg_o3d.refine_normals_array`).
+        Scanlines that one doubling of ``k`` did not span (:func:`widen_k`: a VLP-16's sweep, one or merged);
+        the refiner then keeps these normals (see :func:`ocmg_o3d.refine_normals_array`).
     """
 
     k: int
@@ -309,9 +309,6 @@ _LINE_SPREAD = 0.2
 #: 0.24-0.27 of them on simulated Ouster OS1-64 sweeps at 12 neighbours, 0.79-0.84 on VLP-16 ones); at most 0.0035
 #: on the test split's clouds, virtual depth-camera scans and real Kinect frames (BENCHMARKS.md section 7)
 _SCANLINE_SHARE = 0.1
-#: its scanlines are sparse (the refiner keeps the initial normals) where the median neighbourhood spread is below
-#: this (0.14 at 12 neighbours on the VLP-16 sweeps; at least 0.70 on every other cloud measured)
-_MIN_SPREAD = 0.4
 
 
 def neighbourhood_spread(points: np.ndarray, k: int, *, seed: int = 0, n_queries: int = 2000,
@@ -411,7 +408,8 @@ def widen_k(points: np.ndarray, k: int, *, seed: int = 0,
     k : int
     scanlines : bool
     sparse : bool
-        Scanlines along which the median neighbourhood of the given ``k`` lies (the VLP-16's, not the OS1-64's).
+        Scanlines that one doubling of ``k`` does not span (more than twice ``k`` returned): a VLP-16's, one sweep
+        or several merged, not an OS1-64's.
     """
     n = len(points)
     cap = max(min(12, n), min(n // 5, 384))
@@ -421,12 +419,11 @@ def widen_k(points: np.ndarray, k: int, *, seed: int = 0,
     spread = neighbourhood_spread(points, k, seed=seed, tree=tree)
     if float((spread < _LINE_SPREAD).mean()) <= _SCANLINE_SHARE:
         return int(k), False, False
-    sparse = float(np.median(spread)) < _MIN_SPREAD
-    k = min(2 * k, cap)
+    k0, k = k, min(2 * k, cap)
     while k < cap and float((neighbourhood_spread(points, k, seed=seed, tree=tree) < _LINE_SPREAD).mean()) > \
             _SCANLINE_SHARE:
         k = min(2 * k, cap)
-    return int(k), True, sparse
+    return int(k), True, k > 2 * k0
 
 
 def _knn_graph(points: np.ndarray, k: int):
@@ -899,7 +896,7 @@ def _initial_normals(pts: np.ndarray, *, k: int | None = None, k_mst: int | None
     k_wide = 0  # scanlines too sparse for one k: the points whose k-neighbourhood is a line take k_wide's normal
     if k is None:
         k = k_lines
-        if scanlines and k_lines > 2 * k0:
+        if sparse_lines:  # more than twice k0: twice it, and k_lines on the lines
             k, k_wide = 2 * k0, k_lines
     k = int(min(k, n))
     # the default guide size is capped like k (a fifth of a small cloud); an explicit one is kept

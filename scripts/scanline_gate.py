@@ -1,12 +1,12 @@
 """BENCHMARKS.md section 7 (spinning LiDAR): the scanline test of ``initializer.widen_k`` on every kind of cloud.
 
 For each cloud, at the ``k`` that ``choose_k`` gives it: the share of its neighbourhoods that lie along a line
-(``neighbourhood_spread`` below 0.2; more than 0.1 is a cloud with scanlines), their median spread (under 0.4:
-sparse scanlines, whose normals the refiner keeps) and ``widen_k``'s verdict. Clouds: the split's six variants
-of every mesh (``--split``, 100K points), the virtual depth-camera scans of ``ocmg-o3d bench-scans`` (view,
-frame, merged; at most 50K points as there), the simulated LiDAR sweeps (vlp16, os64) and the real frames of
-``--real`` (NaN pixels dropped, 100K points drawn). Writes one JSON row per cloud and prints, per group, the
-largest share and the smallest median.
+(``neighbourhood_spread`` below 0.2; more than 0.1 is a cloud with scanlines), their median spread and
+``widen_k``'s verdict (sparse scanlines, whose normals the refiner keeps: more than twice ``k`` needed).
+Clouds: the split's six variants of every mesh (``--split``, 100K points), the virtual depth-camera scans of
+``ocmg-o3d bench-scans`` (view, frame, merged; at most 50K points as there), the simulated LiDAR sweeps (vlp16,
+os64, one or three merged) and the real frames of ``--real`` (NaN pixels dropped, 100K points drawn). Writes
+one JSON row per cloud and prints, per group, the range of each statistic.
 
     python scripts/scanline_gate.py --real ../shared/data/scans --out benchmarks/scans_lidar/gate.json
 """

@@ -709,6 +709,29 @@ def test_refine_keeps_the_initial_normals_of_a_vlp16_sweep(sweeps):
     assert _unoriented_rmse(given, n) < 1e-6
 
 
+def test_merged_vlp16_sweeps_keep_their_initial_normals_with_their_sensors():
+    import open3d as o3d
+
+    sv, sf = scans.room_scene([_mesh("sphere")], seed=5)
+    parts = [scans.lidar_scan(sv, sf, (x, y, 1.2), lidar="vlp16", seed=i) for i, (x, y) in enumerate([(0, 2), (0, -2)])]
+    p = np.concatenate([q.points for q in parts])
+    truth = np.concatenate([q.normals for q in parts])
+    sensors = np.concatenate([q.sensors for q in parts])
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", oc.OrientationWarning)
+        n, info = oc.estimate_initial_normals(p, viewpoint=sensors, return_info=True)
+        r = oc.refine_normals_array(p, viewpoint=sensors, return_confidence=False)
+    # two sweeps' rings cross, yet one doubling of k does not span them: the network would turn these normals
+    # (three merged sweeps of BENCHMARKS.md section 7: unoriented 9.54 -> 26.08)
+    assert info.scanlines and info.sparse_scanlines, info
+    assert np.array_equal(r, n), f"{(r != n).any(axis=1).mean():.3f} of the normals changed"
+    assert scans.facing(r, p, sensors) == 100.0
+    pcd = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(p))
+    pcd.estimate_normals(o3d.geometry.KDTreeSearchParamKNN(30))
+    ours, k30 = _unoriented_rmse(r, truth), _unoriented_rmse(np.asarray(pcd.normals), truth)
+    assert ours < 15 and ours < 0.8 * k30, f"unoriented RMSE {ours:.1f} deg (Open3D k=30: {k30:.1f}); bars 15, 0.8x"
+
+
 def test_os64_sweep_widens_k_and_the_network_gains(sweeps):
     s = sweeps["os64"]
     n, info, _ = _init(s.points)
@@ -733,8 +756,11 @@ def test_scan_bench_lidar_kinds(monkeypatch):
         def arrays(self):
             return _mesh("sphere")
 
-    rows = scan_bench.run_scan_benchmark([Ball()], ["init"], kinds=("vlp16",), progress=False)
-    assert [r["kind"] for r in rows] == ["vlp16"]
+    rows = scan_bench.run_scan_benchmark([Ball()], ["init"], kinds=("vlp16", "vlp16-merged"), progress=False)
+    assert [r["kind"] for r in rows] == ["vlp16", "vlp16-merged"]
+    merged = scan_bench.make_scans(Ball(), kinds=("vlp16-merged",))["vlp16-merged"]
+    assert len(np.unique(merged.sensors, axis=0)) == 3 and not np.allclose(merged.sensors, 0.0)
+    assert scans.facing(merged.normals, merged.points, merged.sensors) == 100.0
     assert rows[0]["facing"] >= 99.5 and 0 < rows[0]["rmse_u_object"] < rows[0]["rmse_u"] + 30
     table = scan_bench.scan_table(rows)
     assert "**vlp16**" in table and "the mesh's points" in table

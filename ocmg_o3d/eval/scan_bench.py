@@ -9,7 +9,10 @@ Kinds of virtual scan, per mesh (:mod:`ocmg_o3d.eval.scans`):
   sensor;
 - ``vlp16``, ``os64``: one sweep of a spinning LiDAR (:func:`ocmg_o3d.eval.scans.lidar_scan`) 1.2 m above
   the floor of a 16 x 12 x 3 m room in which the mesh stands (0.75 m bounding-sphere radius, 2.5-4 m away),
-  stored in the sensor's frame (sensor at the origin), as such scanners write their sweeps; not subsampled.
+  stored in the sensor's frame (sensor at the origin), as such scanners write their sweeps; not subsampled;
+- ``vlp16-merged``, ``os64-merged``: three such sweeps from places 2.5 m either side of the room's centre
+  (across the line to the mesh) and 2 m behind it, concatenated in the room's frame, each point with its sensor
+  (a mapping run's registered sweeps).
   Their rows also give the unoriented RMSE on the mesh's points alone (the room's walls are most of a sweep).
 
 Estimators (``-vp``: given the sensor position, per point for merged scans):
@@ -43,7 +46,7 @@ __all__ = ["ESTIMATORS", "run_scan_benchmark", "run_real_scans", "scan_table"]
 ESTIMATORS = ("o3d-mst", "o3d-cam", "init", "init-vp", "ocmg", "ocmg-vp")
 KINDS = ("view", "frame", "merged")
 #: kinds of scan that are sweeps of a spinning LiDAR (not in the default ``--kinds``)
-LIDAR_KINDS = ("vlp16", "os64")
+LIDAR_KINDS = ("vlp16", "os64", "vlp16-merged", "os64-merged")
 
 
 def _o3d_pca(points: np.ndarray, k: int):
@@ -134,7 +137,20 @@ def make_scans(shape, *, merged: int = 3, seed: int = 0, max_points: int | None 
     if lidars:
         sv, sf = scans.room_scene([(v, f)], seed=base + 2)
         for k in lidars:
-            out[k] = scans.to_sensor_frame(scans.lidar_scan(sv, sf, lidar=k, seed=base + 3, name=shape.name))
+            lidar = k.split("-")[0]
+            if not k.endswith("-merged"):
+                out[k] = scans.to_sensor_frame(scans.lidar_scan(sv, sf, lidar=lidar, seed=base + 3, name=shape.name))
+                continue
+            # three sweeps from places away from the mesh, in the room's frame, each point with its sensor
+            to = sv[8:, :2].mean(axis=0)
+            to /= np.linalg.norm(to) or 1.0
+            side = np.array([-to[1], to[0]])
+            places = [(*(2.5 * side), scans.SENSOR_HEIGHT), (*(-2.5 * side), scans.SENSOR_HEIGHT),
+                      (*(-2.0 * to), scans.SENSOR_HEIGHT)]
+            sweeps = [scans.lidar_scan(sv, sf, pos, lidar=lidar, seed=base + 4 + i, name=shape.name)
+                      for i, pos in enumerate(places)]
+            out[k] = scans.Scan(shape.name, *(np.concatenate([getattr(s, a) for s in sweeps])
+                                              for a in ("points", "normals", "sensors", "on_object")))
     return out
 
 
