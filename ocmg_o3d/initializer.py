@@ -306,9 +306,12 @@ _K_LOG_A, _K_B = 6.86, 1.89
 #: a neighbourhood whose spread (:func:`neighbourhood_spread`) is below this lies along a line
 _LINE_SPREAD = 0.2
 #: a cloud more than this share of whose neighbourhoods lie along lines has scanlines (a spinning LiDAR's rings;
-#: 0.24-0.27 of them on simulated Ouster OS1-64 sweeps at 12 neighbours, 0.79-0.84 on VLP-16 ones); at most 0.0035
-#: on the test split's clouds, virtual depth-camera scans and real Kinect frames (BENCHMARKS.md section 7)
-_SCANLINE_SHARE = 0.1
+#: 0.24-0.27 of them on simulated Ouster OS1-64 sweeps at 12 neighbours, 0.79-0.84 on VLP-16 ones, 0.022-0.058 on
+#: three OS1-64 sweeps merged); at most 0.0035 on the test split's clouds, virtual depth-camera scans and real
+#: Kinect frames (BENCHMARKS.md section 7)
+_SCANLINE_SHARE = 0.015
+#: ... and its ``k``, doubled once, is doubled again while more than this share still does
+_WIDEN_SHARE = 0.1
 
 
 def neighbourhood_spread(points: np.ndarray, k: int, *, seed: int = 0, n_queries: int = 2000,
@@ -382,9 +385,10 @@ def widen_k(points: np.ndarray, k: int, *, seed: int = 0,
             tree: cKDTree | None = None) -> tuple[int, bool, bool]:
     """``k`` for a cloud with scanlines, whether it has them, and whether they are sparse.
 
-    A cloud has scanlines when more than 10 % of its ``k``-point neighbourhoods lie along lines
+    A cloud has scanlines when more than 1.5 % of its ``k``-point neighbourhoods lie along lines
     (:func:`neighbourhood_spread` below 0.2). A plane fitted to points along a line turns freely about it, so
-    ``k`` is then doubled until no more than 10 % of them do, up to :func:`choose_k`'s cap (``min(N / 5, 384)``).
+    ``k`` is then doubled, and doubled again while more than 10 % of them do, up to :func:`choose_k`'s cap
+    (``min(N / 5, 384)``).
     Where that is more than twice ``k``, the initialiser takes twice ``k`` and the wider ``k``'s normal only at the
     points whose neighbourhood of twice ``k`` spreads less than 0.3 (:func:`point_spread`). Simulated
     spinning-LiDAR sweeps of a room (BENCHMARKS.md section 7): a VLP-16's rings, far further apart than its
@@ -421,7 +425,7 @@ def widen_k(points: np.ndarray, k: int, *, seed: int = 0,
         return int(k), False, False
     k0, k = k, min(2 * k, cap)
     while k < cap and float((neighbourhood_spread(points, k, seed=seed, tree=tree) < _LINE_SPREAD).mean()) > \
-            _SCANLINE_SHARE:
+            _WIDEN_SHARE:
         k = min(2 * k, cap)
     return int(k), True, k > 2 * k0
 

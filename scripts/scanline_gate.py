@@ -1,7 +1,7 @@
 """BENCHMARKS.md section 7 (spinning LiDAR): the scanline test of ``initializer.widen_k`` on every kind of cloud.
 
 For each cloud, at the ``k`` that ``choose_k`` gives it: the share of its neighbourhoods that lie along a line
-(``neighbourhood_spread`` below 0.2; more than 0.1 is a cloud with scanlines), their median spread and
+(``neighbourhood_spread`` below 0.2; more than 0.015 is a cloud with scanlines), their median spread and
 ``widen_k``'s verdict (sparse scanlines, whose normals the refiner keeps: more than twice ``k`` needed).
 Clouds: the split's six variants of every mesh (``--split``, 100K points), the virtual depth-camera scans of
 ``ocmg-o3d bench-scans`` (view, frame, merged; at most 50K points as there), the simulated LiDAR sweeps (vlp16,

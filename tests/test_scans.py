@@ -732,6 +732,18 @@ def test_merged_vlp16_sweeps_keep_their_initial_normals_with_their_sensors():
     assert ours < 15 and ours < 0.8 * k30, f"unoriented RMSE {ours:.1f} deg (Open3D k=30: {k30:.1f}); bars 15, 0.8x"
 
 
+def test_merged_os64_sweeps_have_scanlines_that_one_doubling_spans():
+    from ocmg_o3d.initializer import choose_k, noise_statistic, widen_k
+
+    sv, sf = scans.room_scene([_mesh("sphere")], seed=5)
+    p = np.unique(np.concatenate([scans.lidar_scan(sv, sf, (x, y, 1.2), lidar="os64", seed=i).points
+                                  for i, (x, y) in enumerate([(0, 2.5), (0, -2.5), (-2, 0)])]), axis=0)
+    k0 = choose_k(noise_statistic(p), len(p))
+    # three sweeps' rings fill each other's gaps: few neighbourhoods are lines (2-6 %), yet choose_k's k is too
+    # small for them (BENCHMARKS.md section 7: init-vp 9.26 deg unoriented at it, 6.63 at twice it)
+    assert widen_k(p, k0) == (2 * k0, True, False), (k0, widen_k(p, k0))
+
+
 def test_os64_sweep_widens_k_and_the_network_gains(sweeps):
     s = sweeps["os64"]
     n, info, _ = _init(s.points)
