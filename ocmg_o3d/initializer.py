@@ -256,6 +256,36 @@ def refined_check_due(info: InitInfo) -> bool:
             and bool(info.noise_statistic > _POISSON_MAX_NOISE))
 
 
+def _queries(n: int, seed: int, n_queries: int) -> np.ndarray:
+    """The seeded query rows of :func:`noise_statistic` and :func:`neighbourhood_spread`."""
+    return np.random.default_rng(seed).choice(n, size=min(n, n_queries), replace=False)
+
+
+def _eigenvalues(points: np.ndarray, rows: np.ndarray, k: int, tree: cKDTree | None = None,
+                 chunk: int = 65536) -> np.ndarray:
+    """``(len(rows), 3)`` ascending eigenvalues of the covariance of each row's ``k`` nearest points."""
+    tree = cKDTree(points) if tree is None else tree
+    k = min(int(k), len(points))
+    out = np.empty((len(rows), 3))
+    for a in range(0, len(rows), chunk):
+        _, nb = tree.query(points[rows[a:a + chunk]], k=k)
+        x = points[nb.reshape(-1, k)]
+        x = x - x.mean(axis=1, keepdims=True)
+        out[a:a + chunk] = np.linalg.eigvalsh(np.einsum("nki,nkj->nij", x, x) / k)
+    return out
+
+
+def _spread(ev: np.ndarray) -> np.ndarray:
+    """``sqrt(l1 / l2)`` of :func:`_eigenvalues`' rows."""
+    return np.sqrt(np.clip(ev[:, 1], 0, None) / np.where(ev[:, 2] > 0, ev[:, 2], np.inf))
+
+
+def _k_cap(n_points: int) -> int:
+    """The largest ``k`` :func:`choose_k` gives a cloud of ``n_points``: a fifth of it, at most 384, at least 12."""
+    lo = min(12, n_points)
+    return max(lo, min(n_points // 5, 384))
+
+
 def noise_statistic(points: np.ndarray, *, seed: int = 0, n_queries: int = 2000,
                     k: int = _STAT_K) -> float:
     """Median relative thickness of small neighbourhoods.
@@ -273,14 +303,7 @@ def noise_statistic(points: np.ndarray, *, seed: int = 0, n_queries: int = 2000,
     n_queries : int, default 2000
     k : int, default 24
     """
-    n = len(points)
-    k = min(k, n)
-    rng = np.random.default_rng(seed)
-    q = rng.choice(n, size=min(n, n_queries), replace=False)
-    _, nb = cKDTree(points).query(points[q], k=k)
-    x = points[nb.reshape(len(q), k)]
-    x = x - x.mean(axis=1, keepdims=True)
-    ev = np.linalg.eigvalsh(np.einsum("nki,nkj->nij", x, x) / k)
+    ev = _eigenvalues(points, _queries(len(points), seed, n_queries), k)
     denom = ev[:, 1] + ev[:, 2]
     ratio = np.sqrt(np.clip(ev[:, 0], 0, None) / np.where(denom > 0, denom, np.inf))
     return float(np.median(ratio))
@@ -297,8 +320,7 @@ def choose_k(stat: float, n_points: int) -> int:
     for a fixed k = 30).
     """
     k = np.exp(_K_LOG_A) * max(float(stat), 1e-6) ** _K_B
-    lo = min(12, n_points)
-    return int(np.clip(round(k), lo, max(lo, min(n_points // 5, 384))))
+    return int(np.clip(round(k), min(12, n_points), _k_cap(n_points)))
 
 
 # fitted on the train split, see choose_k
@@ -339,15 +361,7 @@ def neighbourhood_spread(points: np.ndarray, k: int, *, seed: int = 0, n_queries
     -------
     ndarray, shape (min(N, n_queries),), float64
     """
-    n = len(points)
-    k = min(int(k), n)
-    rng = np.random.default_rng(seed)
-    q = rng.choice(n, size=min(n, n_queries), replace=False)
-    _, nb = (cKDTree(points) if tree is None else tree).query(points[q], k=k)
-    x = points[nb.reshape(len(q), k)]
-    x = x - x.mean(axis=1, keepdims=True)
-    ev = np.linalg.eigvalsh(np.einsum("nki,nkj->nij", x, x) / k)
-    return np.sqrt(np.clip(ev[:, 1], 0, None) / np.where(ev[:, 2] > 0, ev[:, 2], np.inf))
+    return _spread(_eigenvalues(points, _queries(len(points), seed, n_queries), k, tree))
 
 
 #: where a cloud's scanlines need more than twice :func:`choose_k`'s ``k`` (:func:`widen_k`), the points whose
@@ -369,16 +383,7 @@ def point_spread(points: np.ndarray, k: int, *, tree: cKDTree | None = None, chu
     -------
     ndarray, shape (N,), float64
     """
-    tree = cKDTree(points) if tree is None else tree
-    k = min(int(k), len(points))
-    out = np.empty(len(points))
-    for a in range(0, len(points), chunk):
-        _, nb = tree.query(points[a:a + chunk], k=k)
-        x = points[nb.reshape(-1, k)]
-        x = x - x.mean(axis=1, keepdims=True)
-        ev = np.linalg.eigvalsh(np.einsum("nki,nkj->nij", x, x) / k)
-        out[a:a + chunk] = np.sqrt(np.clip(ev[:, 1], 0, None) / np.where(ev[:, 2] > 0, ev[:, 2], np.inf))
-    return out
+    return _spread(_eigenvalues(points, np.arange(len(points)), k, tree, chunk))
 
 
 def widen_k(points: np.ndarray, k: int, *, seed: int = 0,
@@ -393,7 +398,7 @@ def widen_k(points: np.ndarray, k: int, *, seed: int = 0,
     points whose neighbourhood of twice ``k`` spreads less than 0.3 (:func:`point_spread`). Simulated
     spinning-LiDAR sweeps of a room (BENCHMARKS.md section 7): a VLP-16's rings, far further apart than its
     points along a ring, give 12-neighbour normals 72 deg off (unoriented RMSE) and need 96 on the far floor; an
-    Ouster OS1-64's, 10.6 deg at 12, 7.4-7.7 at 24. Clouds sampled evenly over their surfaces keep ``k``: at most
+    Ouster OS1-64's, 10.4-10.7 deg at 12, 7.4-7.7 at 24. Clouds sampled evenly over their surfaces keep ``k``: at most
     0.35 % of their neighbourhoods are line-like (the test split, virtual depth-camera scans, real Kinect frames).
 
     Parameters
@@ -415,8 +420,7 @@ def widen_k(points: np.ndarray, k: int, *, seed: int = 0,
         Scanlines that one doubling of ``k`` does not span (more than twice ``k`` returned): a VLP-16's, one sweep
         or several merged, not an OS1-64's.
     """
-    n = len(points)
-    cap = max(min(12, n), min(n // 5, 384))
+    cap = _k_cap(len(points))
     if k >= cap:
         return int(k), False, False
     tree = cKDTree(points) if tree is None else tree
@@ -895,6 +899,8 @@ def _initial_normals(pts: np.ndarray, *, k: int | None = None, k_mst: int | None
             return _Oriented(normals, replace(sub.info, n_isolated=sub.info.n_isolated + int(iso.sum())),
                              out_rays, guess, across, closed, sub.view)
     stat = noise_statistic(uq, seed=seed)  # for k, the sign checks and the scanline test (a given k is kept)
+    # the MST's choice below reads the statistic only where it read it before the scanline test needed it
+    mst_stat = stat if k is None or sign_repair or poisson_signs else float("nan")
     k0 = choose_k(stat, n)
     k_lines, scanlines, sparse_lines = widen_k(uq, k0, seed=seed, tree=tree)
     k_wide = 0  # scanlines too sparse for one k: the points whose k-neighbourhood is a line take k_wide's normal
@@ -955,7 +961,7 @@ def _initial_normals(pts: np.ndarray, *, k: int | None = None, k_mst: int | None
     if closed_hint is not None:
         hint = np.zeros(n)
         np.maximum.at(hint, inverse, np.asarray(closed_hint, dtype=np.float64))
-    quiet = bool(stat <= _SCIPY_MST_MAX_NOISE)  # NaN (not computed): Open3D's MST
+    quiet = bool(mst_stat <= _SCIPY_MST_MAX_NOISE)  # NaN: Open3D's MST
     with ThreadPoolExecutor(1) as pool:
         fine = None
         if overlap:

@@ -473,8 +473,8 @@ def _refine_cloud(pts, init, net, mode, batch_size, seed, flip_margin, progress,
     if sparse_lines and not parts:  # (parts, which return votes, are not gated; no caller asks for them)
         # scanlines that one doubling of k does not span (a VLP-16's sweep, one or merged): the selector's fits of
         # 16-32 points and the network's patches lie along rings, unlike anything they were trained on, and turn
-        # the initial normals (simulated sweeps of a room, five meshes: unoriented RMSE 11.44 -> 32.21; three
-        # merged sweeps 9.54 -> 26.08; on an OS1-64's denser rings they gain, 7.44 -> 6.83 on 23; BENCHMARKS.md
+        # the initial normals (simulated sweeps of a room, five meshes: unoriented RMSE 11.44 -> 32.21; homer's
+        # three merged sweeps 9.54 -> 26.08; on an OS1-64's denser rings they gain, 7.44 -> 6.83 on 23; BENCHMARKS.md
         # section 7); they are kept, with no confidence but the sensor's
         return _apply_sensor(oriented.normals.copy() if oriented is not None else init.copy(),
                              np.zeros(len(pts)) if confidence else None, rays, guess, points=pts, view=view)

@@ -142,7 +142,7 @@ def make_scans(shape, *, merged: int = 3, seed: int = 0, max_points: int | None 
                 out[k] = scans.to_sensor_frame(scans.lidar_scan(sv, sf, lidar=lidar, seed=base + 3, name=shape.name))
                 continue
             # three sweeps from places away from the mesh, in the room's frame, each point with its sensor
-            to = sv[8:, :2].mean(axis=0)
+            to = sv[8:, :2].mean(axis=0)  # the mesh (room_scene puts the room's 8 corners first)
             to /= np.linalg.norm(to) or 1.0
             side = np.array([-to[1], to[0]])
             places = [(*(2.5 * side), scans.SENSOR_HEIGHT), (*(-2.5 * side), scans.SENSOR_HEIGHT),
