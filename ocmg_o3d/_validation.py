@@ -86,7 +86,8 @@ def as_points(points, *, name: str = "points", min_points: int = 1, geometry: bo
     TypeError
         If the input is not numeric.
     ValueError
-        On a wrong shape, too few points, non-finite coordinates, or float32
+        On a wrong shape, too few points, non-finite coordinates, masked
+        entries of a ``numpy.ma`` array, or float32
         (or narrower) coordinates whose rounding at their magnitude exceeds
         5 % of the typical point spacing (survey offsets stored as float32:
         the geometry is already lost, and no normal can be trusted); on
@@ -107,12 +108,20 @@ def as_points(points, *, name: str = "points", min_points: int = 1, geometry: bo
     n = arr.shape[0]
     if n < min_points:
         raise ValueError(f"{name} has {n} point{'s' if n != 1 else ''}; need at least {min_points}")
+    if np.ma.isMaskedArray(points):  # np.asarray drops the mask and keeps whatever the masked entries hold
+        masked = np.flatnonzero(np.ma.getmaskarray(points).any(axis=1))
+        if masked.size:
+            raise ValueError(f"{name} is a masked array with {masked.size} of {n} rows masked (first at index "
+                             f"{int(masked[0])}); drop those rows (or fill them) first")
     narrow = np.issubdtype(arr.dtype, np.floating) and np.finfo(arr.dtype).bits < 64
     src_dtype = arr.dtype
     arr = np.ascontiguousarray(arr, dtype=np.float64)
     finite = np.isfinite(arr).all(axis=1)
     if not finite.all():
         bad = np.flatnonzero(~finite)
+        if not geometry:
+            raise ValueError(f"{name} has {bad.size} of {n} rows with NaN or Inf components "
+                             f"(first at index {int(bad[0])})")
         raise ValueError(
             f"{name} has {bad.size} of {n} points with NaN or Inf coordinates "
             f"(first at index {int(bad[0])}); remove them first, e.g. with "

@@ -131,7 +131,13 @@ print('OK')""", "OK"),
     ("model_unknown", "p, _ = ball(800); oc.refine_normals(p, model='bogus')",
      ("FileNotFoundError", "model 'bogus': weights file not found, and not a shipped model (default, ")),
     ("init_nan", "p, v = ball(800); v[5] = np.nan; oc.refine_normals(p, init=v)",
-     ("ValueError", "init has 1 of 800 points with NaN or Inf")),
+     ("ValueError", "init has 1 of 800 rows with NaN or Inf components (first at index 5)")),  # was: "points with
+    # NaN or Inf coordinates; remove them with pcd.remove_non_finite_points()", which is about positions
+    ("init_nan_on_the_cloud", """
+import open3d as o3d
+p, v = ball(800); v[4] = np.inf
+t = o3d.t.geometry.PointCloud(o3d.core.Tensor(p)); t.point.normals = o3d.core.Tensor(v)
+oc.refine_normals(t, init='cloud')""", ("ValueError", "init has 1 of 800 rows with NaN or Inf components (first at index 4)")),
     ("init_zero", "p, v = ball(800); v[9] = 0; oc.refine_normals(p, init=v)",
      ("ValueError", "init has 1 of 800 zero-length vectors (first at index 9)")),
     ("init_rows", "p, v = ball(800); oc.refine_normals(p, init=v[:10])", ("ValueError", "init has 10 rows")),
@@ -176,6 +182,15 @@ d = pathlib.Path(tempfile.mkdtemp()); f = d / 'm.safetensors'; f.write_bytes(b'n
 (d / 'm.sha256').write_text(hashlib.sha256(b'not a model').hexdigest() + '  m.safetensors')
 p, _ = ball(500)
 oc.refine_normals(p, model=f)""", ("ValueError", "not a readable safetensors file")),
+    ("masked_rows", """
+p, _ = ball(800); m = np.ma.masked_array(p); m[[3, 9], 1] = np.ma.masked
+oc.refine_normals(m)""",  # was: the masked entries' stored values used as coordinates
+     ("ValueError", "pcd is a masked array with 2 of 800 rows masked (first at index 3)")),
+    ("masked_nothing", """
+p, v = ball(3000)
+a = oc.refine_normals_array(np.ma.masked_array(p))[0]
+assert np.array_equal(a, oc.refine_normals_array(p)[0]), 'an unmasked masked array gave other normals'
+print('OK')""", "OK"),
     ("wrong_type", "oc.refine_normals([['a', 'b', 'c']] * 10)", ("TypeError", "or an (N, 3) array; got list")),
     ("wrong_dtype", "oc.refine_normals(np.array([['a', 'b', 'c']] * 10))", ("TypeError", "must be a real numeric array")),
     ("tensor_cloud", """
