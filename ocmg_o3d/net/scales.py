@@ -104,13 +104,6 @@ def n_features(n_fits: int, context: int = 0) -> int:
     return FEATURES_PER_SCALE * n_fits + (n_fits - 1) + 1 + (CONTEXT_FEATURES * n_fits if context else 0)
 
 
-def _prefix(a: np.ndarray, ks) -> np.ndarray:
-    """Sums of ``a[:, :k]`` along axis 1 for each ``k`` of the non-decreasing ``ks``."""
-    if all(b > a_ for a_, b in zip(ks, ks[1:])):  # segment sums, then their running total (cheaper)
-        return np.cumsum(np.add.reduceat(a, [0] + list(ks[:-1]), axis=1), axis=1)
-    return np.cumsum(a, axis=1)[:, np.asarray(ks) - 1]  # reduceat mishandles empty segments
-
-
 def _smallest_eigen(s6: np.ndarray):
     """Eigenvalues (ascending, ``(..., 3)``) and the least one's unit eigenvector (``(..., 3)``) of symmetric
     3x3 matrices given as ``(xx, xy, xz, yy, yz, zz)`` (closed form: Smith 1961, then the largest cross
