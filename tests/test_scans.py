@@ -754,9 +754,14 @@ def test_os64_sweep_widens_k_and_the_network_gains(sweeps):
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", oc.OrientationWarning)
         r = oc.refine_normals_array(s.points, return_confidence=False)
+        tiled = oc.refine_normals_array(s.points, return_confidence=False, max_tile_points=len(s.points) // 4)
     before, after = _unoriented_rmse(n, s.normals), _unoriented_rmse(r, s.normals)
     assert after <= before, f"refined unoriented RMSE {after:.2f} deg, initial {before:.2f}"
     assert scans.facing(r, s.points, s.sensors) >= 99.5
+    # in four tiles each finds the scanlines and the origin as its sensor (measured: 6.529 against 6.527 deg)
+    t = _unoriented_rmse(tiled, s.normals)
+    assert scans.facing(tiled, s.points, s.sensors) >= 99.5, f"{scans.facing(tiled, s.points, s.sensors):.2f} %"
+    assert abs(t - after) < 0.1, f"in tiles {t:.3f} deg unoriented, whole {after:.3f}"
 
 
 def test_scan_bench_lidar_kinds(monkeypatch):
