@@ -506,7 +506,8 @@ def _parser() -> argparse.ArgumentParser:
     bs.add_argument("--kinds", default="view,frame,merged", help="view (camera away from the origin), frame "
                                                                 "(stored in the camera's frame), merged; vlp16, "
                                                                 "os64 (a spinning LiDAR's sweep of a room), "
-                                                                "vlp16-merged, os64-merged (three sweeps)")
+                                                                "vlp16-merged, os64-merged (three sweeps), tls "
+                                                                "(a terrestrial scanner's station)")
     bs.add_argument("--merged", type=int, default=3, help="views in a merged scan")
     bs.add_argument("--estimators", default="o3d-mst,o3d-cam,init,init-vp,ocmg,ocmg-vp")
     bs.add_argument("--real", default="", help="folder of real scans (.pcd with a VIEWPOINT)")

@@ -434,6 +434,55 @@ def widen_k(points: np.ndarray, k: int, *, seed: int = 0,
     return int(k), True, k > 2 * k0
 
 
+#: a cloud whose spacing seen from the origin (nearest-neighbour distance over range) varies less than this
+#: share of its spacing's variation (standard deviations of the logarithms) was sampled from the origin: 0.58 on
+#: simulated terrestrial-scanner stations, 0.38-0.70 on single LiDAR sweeps, 0.56-0.71 on the real Kinect frames;
+#: at least 0.905 on the test split's clouds and the virtual depth-camera scans, 1.03 on merged sweeps
+#: (BENCHMARKS.md section 7)
+_ORIGIN_SAMPLED_RATIO = 0.75
+#: ... and the ranges from the origin spread at least this much (standard deviation of their logarithm)
+_ORIGIN_SAMPLED_RANGE = 0.2
+
+
+def origin_sampling(points: np.ndarray, nearest: np.ndarray, origin=None) -> tuple[bool, dict]:
+    """Whether a sensor at ``origin`` sampled ``points``, judged from how their spacing grows with range.
+
+    A scanner at the origin samples on an angular grid: seen from there, the spacing of its points (distance to
+    the nearest other point over the range) is about the same everywhere, while the spacing itself grows with
+    the range. A surface sampled evenly, or scanned from elsewhere, has no such tie to the origin. The cloud is
+    taken as sampled from the origin when the ranges spread (standard deviation of their logarithm at least
+    :data:`_ORIGIN_SAMPLED_RANGE`) and the angular spacing's logarithm varies at most
+    :data:`_ORIGIN_SAMPLED_RATIO` times as much as the spacing's. The initialiser then drops the field-of-view
+    check of :func:`ocmg_o3d.viewpoint.origin_is_sensor`, as for scanlines: a terrestrial scanner's station sees
+    all around it, with no scanlines (its beams are as close as its steps).
+
+    Parameters
+    ----------
+    points : ndarray, shape (N, 3), float64
+        Distinct points.
+    nearest : ndarray, shape (N,), float64
+        Each point's distance to its nearest other point.
+    origin : array_like (3,), optional
+        Default 0.
+
+    Returns
+    -------
+    sampled : bool
+    stats : dict
+        ``range_spread``, ``ratio``: the numbers the test used (``ratio`` NaN with under 3 usable points).
+    """
+    o = np.zeros(3) if origin is None else np.asarray(origin, dtype=np.float64)
+    r = np.linalg.norm(points - o, axis=1)
+    ok = (r > 0) & (nearest > 0)
+    if ok.sum() < 3:
+        return False, {"range_spread": 0.0, "ratio": float("nan")}
+    ld, lr = np.log(nearest[ok]), np.log(r[ok])
+    spread, sd = float(np.std(lr)), float(np.std(ld))
+    ratio = float(np.std(ld - lr) / sd) if sd > 0 else float("inf")
+    return bool(spread >= _ORIGIN_SAMPLED_RANGE and ratio <= _ORIGIN_SAMPLED_RATIO), \
+        {"range_spread": spread, "ratio": ratio}
+
+
 def _knn_graph(points: np.ndarray, k: int):
     k = min(k + 1, len(points))
     dist, nb = cKDTree(points).query(points, k=k, workers=-1)
@@ -1070,8 +1119,10 @@ def _initial_normals(pts: np.ndarray, *, k: int | None = None, k_mst: int | None
     # within a component (five_people.pcd at 100K / 200K points, two draws each: its largest component 31 % facing
     # the camera; the share per component 0.759 / 0.838 / 0.780 / 0.747, per region 0.841 / 0.933 / 0.901 / 0.905)
     regions = _sign_regions(uq, seen, label, nbrs)
-    # scanlines (a spinning LiDAR, its frames stored in its own frame) are seen from all around: no field of view
-    ok, stats = origin_is_sensor(uq, seen, area, regions, origin=origin, panoramic=scanlines)
+    # scanlines (a spinning LiDAR, its frames stored in its own frame), or spacing that grows with the range from the
+    # origin (a terrestrial scanner's station): seen from all around, so no field of view
+    sampled = origin_sampling(uq, dist[:, 1], origin)[0] if not scanlines else False
+    ok, stats = origin_is_sensor(uq, seen, area, regions, origin=origin, panoramic=scanlines or sampled)
     if ok and origin_rule and reclosed.any():
         closed[reclosed] = False
         open_pts = ~closed[label]

@@ -86,8 +86,9 @@ def origin_is_sensor(points: np.ndarray, normals: np.ndarray, area: np.ndarray, 
     its own centre passes (from there its visible cap is one-sided and narrow) and is then turned
     inward; give such views their viewpoint (BENCHMARKS.md section 7 counts how often this happens).
 
-    ``panoramic=True`` drops check (2): a spinning LiDAR sees all around it (the initialiser passes it for
-    clouds with scanlines, :func:`ocmg_o3d.initializer.widen_k`).
+    ``panoramic=True`` drops check (2): a spinning LiDAR or a terrestrial scanner's station sees all around it
+    (the initialiser passes it for clouds with scanlines, :func:`ocmg_o3d.initializer.widen_k`, and for clouds
+    whose spacing grows with the range from the origin, :func:`ocmg_o3d.initializer.origin_sampling`).
 
     Returns
     -------

@@ -5,8 +5,10 @@ For each cloud, at the ``k`` that ``choose_k`` gives it: the share of its neighb
 ``widen_k``'s verdict (sparse scanlines, whose normals the refiner keeps: more than twice ``k`` needed).
 Clouds: the split's six variants of every mesh (``--split``, 100K points), the virtual depth-camera scans of
 ``ocmg-o3d bench-scans`` (view, frame, merged; at most 50K points as there), the simulated LiDAR sweeps (vlp16,
-os64, one or three merged) and the real frames of ``--real`` (NaN pixels dropped, 100K points drawn). Writes
-one JSON row per cloud and prints, per group, the range of each statistic.
+os64, one or three merged), a terrestrial scanner's station (tls) and the real frames of ``--real`` (NaN pixels
+dropped, 100K points drawn). Also, per cloud, ``initializer.origin_sampling`` (spacing that grows with the range
+from the origin, which drops the field-of-view check as scanlines do). Writes one JSON row per cloud and prints,
+per group, the range of each statistic.
 
     python scripts/scanline_gate.py --real ../shared/data/scans --out benchmarks/scans_lidar/gate.json
 """
@@ -31,7 +33,7 @@ def main(argv=None) -> None:
 
     from ocmg_o3d.cloud_io import read_cloud
     from ocmg_o3d.eval import protocol, scan_bench
-    from ocmg_o3d.initializer import choose_k, neighbourhood_spread, noise_statistic, widen_k
+    from ocmg_o3d.initializer import choose_k, neighbourhood_spread, noise_statistic, origin_sampling, widen_k
 
     rows = []
 
@@ -41,8 +43,10 @@ def main(argv=None) -> None:
         k = choose_k(noise_statistic(uq, seed=a.seed), len(uq))
         sp = neighbourhood_spread(uq, k, seed=a.seed, tree=tree)
         wk, lines, sparse = widen_k(uq, k, seed=a.seed, tree=tree)
+        sampled, st = origin_sampling(uq, tree.query(uq, k=2, workers=-1)[0][:, 1])
         rows.append({"group": group, "cloud": name, "n_points": len(uq), "k": k, "line_share": float((sp < 0.2).mean()),
-                     "median_spread": float(np.median(sp)), "widened_k": wk, "scanlines": lines, "sparse": sparse})
+                     "median_spread": float(np.median(sp)), "widened_k": wk, "scanlines": lines, "sparse": sparse,
+                     "range_spread": st["range_spread"], "spacing_ratio": st["ratio"], "origin_sampled": sampled})
 
     shapes = protocol.list_shapes(a.split)
     for shape in tqdm(shapes, desc="split and virtual scans"):
@@ -66,7 +70,10 @@ def main(argv=None) -> None:
               f"{max(r['line_share'] for r in rg):.4f}, median spread {min(r['median_spread'] for r in rg):.3f}-"
               f"{max(r['median_spread'] for r in rg):.3f}, scanlines {sum(r['scanlines'] for r in rg)}, "
               f"sparse {sum(r['sparse'] for r in rg)}, k {min(r['widened_k'] for r in rg)}-"
-              f"{max(r['widened_k'] for r in rg)}")
+              f"{max(r['widened_k'] for r in rg)}; range spread {min(r['range_spread'] for r in rg):.3f}-"
+              f"{max(r['range_spread'] for r in rg):.3f}, spacing ratio {min(r['spacing_ratio'] for r in rg):.3f}-"
+              f"{max(r['spacing_ratio'] for r in rg):.3f}, sampled from the origin "
+              f"{sum(r['origin_sampled'] for r in rg)}")
     print("wrote", a.out)
 
 

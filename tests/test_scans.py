@@ -784,3 +784,33 @@ def test_scan_bench_lidar_kinds(monkeypatch):
     # the CLI accepts the LiDAR kinds and names the ones it does not know
     out = _run("bench-scans", "--kinds", "vlp16,hdl64", "--shapes", "test")
     assert out.returncode != 0 and "hdl64" in out.stderr and "vlp16" in out.stderr
+
+
+def test_a_terrestrial_station_in_its_own_frame_faces_the_origin_without_a_viewpoint():
+    """A terrestrial scanner's station (0.5 deg steps, no scanlines) in a room with a sphere, stored in the
+    station's frame: its spacing grows with the range, so the origin passes as its sensor without the field-of-view
+    check (before: the closed room turned outward, 4.19 % facing)."""
+    from ocmg_o3d.initializer import origin_sampling
+    from scipy.spatial import cKDTree
+
+    sv, sf = scans.room_scene([_mesh("sphere")], seed=5)
+    s = scans.to_sensor_frame(scans.lidar_scan(sv, sf, lidar="tls", seed=6))
+    n, info, _ = _init(s.points)
+    assert not info.scanlines and info.orientation == "origin", info
+    f = scans.facing(n, s.points, s.sensors)
+    assert f >= 99.5, f"{f:.2f} % of the station's points face it; bar 99.5 (measured 99.68)"
+    # the same room's surfaces sampled evenly, seen from the same place: not sampled from there (spacing ratio
+    # measured 1.173, the station's 0.582)
+    rng = np.random.default_rng(0)
+    tri = sv[sf[:12]]
+    area = np.linalg.norm(np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0]), axis=1)
+    pick = rng.choice(12, 100_000, p=area / area.sum())
+    a, b = rng.random((2, 100_000, 1))
+    flip = (a + b) > 1
+    a, b = np.where(flip, 1 - a, a), np.where(flip, 1 - b, b)
+    even = tri[pick, 0] + a * (tri[pick, 1] - tri[pick, 0]) + b * (tri[pick, 2] - tri[pick, 0])
+    even = even - np.array([0.0, 0.0, scans.SENSOR_HEIGHT])  # in the station's frame, as to_sensor_frame puts it
+    for name, p, want in (("station", s.points, True), ("even", even, False)):
+        got, st = origin_sampling(p, cKDTree(p).query(p, k=2)[0][:, 1])
+        assert got == want, f"{name}: sampled from the origin {got} (range spread {st['range_spread']:.3f}, " \
+                            f"spacing ratio {st['ratio']:.3f}; bar 0.75)"

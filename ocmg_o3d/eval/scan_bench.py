@@ -12,7 +12,9 @@ Kinds of virtual scan, per mesh (:mod:`ocmg_o3d.eval.scans`):
   stored in the sensor's frame (sensor at the origin), as such scanners write their sweeps; not subsampled;
 - ``vlp16-merged``, ``os64-merged``: three such sweeps from places 2.5 m either side of the room's centre
   (across the line to the mesh) and 2 m behind it, concatenated in the room's frame, each point with its sensor
-  (a mapping run's registered sweeps).
+  (a mapping run's registered sweeps);
+- ``tls``: one station of a terrestrial laser scanner (:data:`ocmg_o3d.eval.scans.TERRESTRIAL`: 0.5 degree
+  steps, no scanlines) at the same place in the same room, stored in its own frame.
   Their rows also give the unoriented RMSE on the mesh's points alone (the room's walls are most of a sweep).
 
 Estimators (``-vp``: given the sensor position, per point for merged scans):
@@ -46,7 +48,7 @@ __all__ = ["ESTIMATORS", "run_scan_benchmark", "run_real_scans", "scan_table"]
 ESTIMATORS = ("o3d-mst", "o3d-cam", "init", "init-vp", "ocmg", "ocmg-vp")
 KINDS = ("view", "frame", "merged")
 #: kinds of scan that are sweeps of a spinning LiDAR (not in the default ``--kinds``)
-LIDAR_KINDS = ("vlp16", "os64", "vlp16-merged", "os64-merged")
+LIDAR_KINDS = ("vlp16", "os64", "vlp16-merged", "os64-merged", "tls")
 
 
 def _o3d_pca(points: np.ndarray, k: int):

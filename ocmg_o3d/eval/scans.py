@@ -26,7 +26,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 __all__ = ["Scan", "virtual_scan", "merged_scan", "view_positions", "to_sensor_frame", "facing",
-           "wrong_region_fraction", "lidar_scan", "room_scene", "LIDARS", "OBJECT_RADIUS", "DISTANCE"]
+           "wrong_region_fraction", "lidar_scan", "room_scene", "LIDARS", "TERRESTRIAL", "OBJECT_RADIUS", "DISTANCE"]
 
 #: bounding-sphere radius the mesh is scaled to, and camera distance from its centre (metres): the
 #: object then fills most of the 640 x 480 image at f = 525 px (half the image height is 0.46 m at 1 m)
@@ -158,6 +158,9 @@ def merged_scan(vertices: np.ndarray, faces: np.ndarray, positions, *, seed: int
 #: spinning LiDARs: beams, lowest and highest beam elevation (degrees), azimuth step (degrees), range noise
 #: sigma (metres; both makers give an accuracy of +-3 cm, taken as 2 sigma)
 LIDARS = {"vlp16": (16, -15.0, 15.0, 0.2, 0.015), "os64": (64, -22.5, 22.5, 0.35, 0.015)}
+#: a terrestrial laser scanner's station, the same fields: 0.5 degree steps in elevation (-60 to +89.5) and
+#: azimuth (coarser than a real scanner's 0.02-0.1, to keep a station near 200K points), range noise sigma 3 mm
+TERRESTRIAL = {"tls": (300, -60.0, 89.5, 0.5, 0.003)}
 #: the room of :func:`room_scene`: half its length and width, its height (metres), and the sensor's height
 ROOM = (8.0, 6.0, 3.0)
 SENSOR_HEIGHT = 1.2
@@ -220,7 +223,7 @@ def lidar_scan(vertices: np.ndarray, faces: np.ndarray, position=(0.0, 0.0, SENS
         The scene (:func:`room_scene`), outward-wound (the room inward).
     position : array_like (3,), default (0, 0, 1.2)
     lidar : str, default "vlp16"
-        A key of :data:`LIDARS`.
+        A key of :data:`LIDARS` or :data:`TERRESTRIAL` (a terrestrial scanner's station).
     seed : int, default 0
         Seeds the noise.
     noise : bool, default True
@@ -235,9 +238,10 @@ def lidar_scan(vertices: np.ndarray, faces: np.ndarray, position=(0.0, 0.0, SENS
     """
     import open3d as o3d
 
-    if lidar not in LIDARS:
-        raise ValueError(f"lidar must be one of {sorted(LIDARS)}; got {lidar!r}")
-    beams, lo, hi, step, sigma = LIDARS[lidar]
+    kinds = {**LIDARS, **TERRESTRIAL}
+    if lidar not in kinds:
+        raise ValueError(f"lidar must be one of {sorted(kinds)}; got {lidar!r}")
+    beams, lo, hi, step, sigma = kinds[lidar]
     pos = np.asarray(position, dtype=np.float64)
     v = np.asarray(vertices, dtype=np.float64)
     f = np.asarray(faces, dtype=np.int64)
