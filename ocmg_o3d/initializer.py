@@ -1121,8 +1121,8 @@ def _initial_normals(pts: np.ndarray, *, k: int | None = None, k_mst: int | None
     regions = _sign_regions(uq, seen, label, nbrs)
     # scanlines (a spinning LiDAR, its frames stored in its own frame), or spacing that grows with the range from the
     # origin (a terrestrial scanner's station): seen from all around, so no field of view
-    sampled = origin_sampling(uq, dist[:, 1], origin)[0] if not scanlines else False
-    ok, stats = origin_is_sensor(uq, seen, area, regions, origin=origin, panoramic=scanlines or sampled)
+    panoramic = scanlines or origin_sampling(uq, dist[:, 1], origin)[0]
+    ok, stats = origin_is_sensor(uq, seen, area, regions, origin=origin, panoramic=panoramic)
     if ok and origin_rule and reclosed.any():
         closed[reclosed] = False
         open_pts = ~closed[label]

@@ -15,6 +15,7 @@ import argparse
 import json
 import warnings
 from pathlib import Path
+from unittest import mock
 
 
 def _scene(n_cables: int, radius: float, seed: int):
@@ -55,11 +56,11 @@ def main(argv=None) -> None:
     import open3d as o3d
 
     from ocmg_o3d import initializer
-    from ocmg_o3d.eval import scans
+    from ocmg_o3d.eval import scan_bench, scans
     from ocmg_o3d.refine import refine_normals_array
 
     def scores(n, s):
-        e = np.degrees(np.arccos(np.clip(np.einsum("ij,ij->i", n, s.normals), -1.0, 1.0)))
+        e = scan_bench._angles(n, s.normals)
         eu = np.minimum(e, 180.0 - e)
         return {"rmse_u": float(np.sqrt((eu ** 2).mean())), "rmse_o": float(np.sqrt((e ** 2).mean())),
                 "facing": scans.facing(n, s.points, s.sensors)}
@@ -75,14 +76,9 @@ def main(argv=None) -> None:
             row = {"cables": n_cables, "radius_m": radius, "points": len(p), "k": k0, "line_share": share,
                    "widen_k": list(initializer.widen_k(p, k0, seed=a.seed))}
             for label, threshold in (("shipped", initializer._SCANLINE_SHARE), ("no_scanline_test", 2.0)):
-                kept = initializer._SCANLINE_SHARE
-                initializer._SCANLINE_SHARE = threshold
-                try:
-                    with warnings.catch_warnings():
-                        warnings.simplefilter("ignore")  # OrientationWarning: the rows measure the guess
-                        n = refine_normals_array(p, seed=a.seed, return_confidence=False, progress=False)
-                finally:
-                    initializer._SCANLINE_SHARE = kept
+                with mock.patch.object(initializer, "_SCANLINE_SHARE", threshold), warnings.catch_warnings():
+                    warnings.simplefilter("ignore")  # OrientationWarning: the rows measure the guess
+                    n = refine_normals_array(p, seed=a.seed, return_confidence=False, progress=False)
                 row[label] = scores(n, s)
             pc = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(p))
             pc.estimate_normals(o3d.geometry.KDTreeSearchParamKNN(30))

@@ -28,11 +28,8 @@ def _table(rows: list[dict], kinds: list[str]) -> str:
              "|---|---|---|---|---|"]
     for kind in kinds:
         for est in ("ocmg", "ocmg-vp"):
-            cells = []
-            for tiled in (False, True):
-                rs = [r for r in rows if r["kind"] == kind and r["estimator"] == est
-                      and (r["tile"] is not None) == tiled]
-                cells.append(rs)
+            cells = [[r for r in rows if r["kind"] == kind and r["estimator"] == est
+                      and (r["tile"] is not None) == tiled] for tiled in (False, True)]
             if not cells[0]:
                 continue
             txt = [f"{mean(rs, 'rmse_u'):.2f} / {mean(rs, 'rmse_o'):.2f} / {mean(rs, 'facing'):.2f} / "

@@ -47,7 +47,7 @@ __all__ = ["ESTIMATORS", "run_scan_benchmark", "run_real_scans", "scan_table"]
 
 ESTIMATORS = ("o3d-mst", "o3d-cam", "init", "init-vp", "ocmg", "ocmg-vp")
 KINDS = ("view", "frame", "merged")
-#: kinds of scan that are sweeps of a spinning LiDAR (not in the default ``--kinds``)
+#: kinds of scan that are sweeps of a spinning LiDAR or a terrestrial scanner's station (not in the default ``--kinds``)
 LIDAR_KINDS = ("vlp16", "os64", "vlp16-merged", "os64-merged", "tls")
 
 
