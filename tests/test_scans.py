@@ -790,6 +790,7 @@ def test_a_terrestrial_station_in_its_own_frame_faces_the_origin_without_a_viewp
     """A terrestrial scanner's station (0.5 deg steps, no scanlines) in a room with a sphere, stored in the
     station's frame: its spacing grows with the range, so the origin passes as its sensor without the field-of-view
     check (before: the closed room turned outward, 4.19 % facing)."""
+    from ocmg_o3d.eval import protocol
     from ocmg_o3d.initializer import origin_sampling
     from scipy.spatial import cKDTree
 
@@ -799,17 +800,9 @@ def test_a_terrestrial_station_in_its_own_frame_faces_the_origin_without_a_viewp
     assert not info.scanlines and info.orientation == "origin", info
     f = scans.facing(n, s.points, s.sensors)
     assert f >= 99.5, f"{f:.2f} % of the station's points face it; bar 99.5 (measured 99.68)"
-    # the same room's surfaces sampled evenly, seen from the same place: not sampled from there (spacing ratio
-    # measured 1.173, the station's 0.582)
-    rng = np.random.default_rng(0)
-    tri = sv[sf[:12]]
-    area = np.linalg.norm(np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0]), axis=1)
-    pick = rng.choice(12, 100_000, p=area / area.sum())
-    a, b = rng.random((2, 100_000, 1))
-    flip = (a + b) > 1
-    a, b = np.where(flip, 1 - a, a), np.where(flip, 1 - b, b)
-    even = tri[pick, 0] + a * (tri[pick, 1] - tri[pick, 0]) + b * (tri[pick, 2] - tri[pick, 0])
-    even = even - np.array([0.0, 0.0, scans.SENSOR_HEIGHT])  # in the station's frame, as to_sensor_frame puts it
+    # the same room's surfaces (its first 12 faces) sampled evenly, in the station's frame as to_sensor_frame puts
+    # it: not sampled from there (spacing ratio measured 1.180, the station's 0.582)
+    even = protocol.sample_mesh(sv, sf[:12], 100_000, np.random.default_rng(0))[0] - [0.0, 0.0, scans.SENSOR_HEIGHT]
     for name, p, want in (("station", s.points, True), ("even", even, False)):
         got, st = origin_sampling(p, cKDTree(p).query(p, k=2)[0][:, 1])
         assert got == want, f"{name}: sampled from the origin {got} (range spread {st['range_spread']:.3f}, " \
