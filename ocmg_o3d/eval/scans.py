@@ -159,7 +159,7 @@ def merged_scan(vertices: np.ndarray, faces: np.ndarray, positions, *, seed: int
 #: sigma (metres; both makers give an accuracy of +-3 cm, taken as 2 sigma)
 LIDARS = {"vlp16": (16, -15.0, 15.0, 0.2, 0.015), "os64": (64, -22.5, 22.5, 0.35, 0.015)}
 #: a terrestrial laser scanner's station, the same fields: 0.5 degree steps in elevation (-60 to +89.5) and
-#: azimuth (coarser than a real scanner's 0.02-0.1, to keep a station near 200K points), range noise sigma 3 mm
+#: azimuth (coarser than a real scanner's, to keep a station near 200K points), range noise sigma 3 mm
 TERRESTRIAL = {"tls": (300, -60.0, 89.5, 0.5, 0.003)}
 #: the room of :func:`room_scene`: half its length and width, its height (metres), and the sensor's height
 ROOM = (8.0, 6.0, 3.0)
