@@ -189,6 +189,18 @@ def check_spans_plane(points: np.ndarray, *, name: str = "points") -> None:
                          f"(singular values {sv.tolist()}); normals are undefined")
 
 
+def sensor_positions(viewpoint):
+    """Where a viewpoint :func:`as_view_rays` accepted puts the sensors: ``None`` (none given), ``False`` (far away:
+    ``"up"`` or a :class:`ocmg_o3d.Direction`), or the position ``(3,)`` or positions ``(N, 3)``, float64."""
+    from .viewpoint import Direction
+
+    if viewpoint is None:
+        return None
+    if isinstance(viewpoint, (str, Direction)):
+        return False
+    return np.asarray(viewpoint, dtype=np.float64)
+
+
 def as_view_rays(viewpoint, points: np.ndarray, *, name: str = "viewpoint") -> np.ndarray | None:
     """Per-point directions from each point toward the sensor that saw it, ``(N, 3) float64``, or ``None``.
 

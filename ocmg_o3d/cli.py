@@ -507,7 +507,8 @@ def _parser() -> argparse.ArgumentParser:
                                                                 "(stored in the camera's frame), merged; vlp16, "
                                                                 "os64 (a spinning LiDAR's sweep of a room), "
                                                                 "vlp16-merged, os64-merged (three sweeps), tls "
-                                                                "(a terrestrial scanner's station)")
+                                                                "(a terrestrial scanner's station), tls-merged "
+                                                                "(three stations)")
     bs.add_argument("--merged", type=int, default=3, help="views in a merged scan")
     bs.add_argument("--estimators", default="o3d-mst,o3d-cam,init,init-vp,ocmg,ocmg-vp")
     bs.add_argument("--real", default="", help="folder of real scans (.pcd with a VIEWPOINT)")

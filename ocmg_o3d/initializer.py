@@ -70,7 +70,7 @@ from scipy.sparse import coo_matrix
 from scipy.sparse.csgraph import breadth_first_order, connected_components, minimum_spanning_tree
 from scipy.spatial import cKDTree
 
-from ._validation import as_points, as_view_rays, check_seed, check_spans_plane, is_integral
+from ._validation import as_points, as_view_rays, check_seed, check_spans_plane, is_integral, sensor_positions
 from .viewpoint import OrientationWarning, face, origin_is_sensor
 
 __all__ = ["InitInfo", "noise_statistic", "choose_k", "neighbourhood_spread", "point_spread", "widen_k",
@@ -217,6 +217,10 @@ class InitInfo:
     sparse_scanlines : bool
         Scanlines that one doubling of ``k`` did not span (:func:`widen_k`: a VLP-16's sweep, one or merged);
         the refiner then keeps these normals (see :func:`ocmg_o3d.refine_normals_array`).
+    thinned : bool
+        The cloud was sampled from one place that sees all around it, without scanlines (a terrestrial scanner's
+        station), so its PCA neighbourhoods came from it thinned to its median spacing (:func:`thinned_pca`);
+        the refiner then keeps these normals.
     """
 
     k: int
@@ -232,6 +236,7 @@ class InitInfo:
     poisson_points: int = 0
     scanlines: bool = False
     sparse_scanlines: bool = False
+    thinned: bool = False
 
 
 def _wall_neighbors(tree: cKDTree, points: np.ndarray, rows: np.ndarray) -> np.ndarray:
@@ -481,6 +486,195 @@ def origin_sampling(points: np.ndarray, nearest: np.ndarray, origin=None) -> tup
     ratio = float(np.std(ld - lr) / sd) if sd > 0 else float("inf")
     return bool(spread >= _ORIGIN_SAMPLED_RANGE and ratio <= _ORIGIN_SAMPLED_RATIO), \
         {"range_spread": spread, "ratio": ratio}
+
+
+def common_sensor(points: np.ndarray, rays: np.ndarray, *, tol: float = 1e-6) -> np.ndarray | None:
+    """The one place all ``rays`` point to from their ``points``, or ``None`` where they do not meet.
+
+    The least-squares meeting point of the lines ``points + t rays``; ``None`` where the lines are parallel (a
+    far sensor, :class:`ocmg_o3d.Direction`) or miss it by more than ``tol`` times the points' extent (a sensor
+    per point, merged views).
+
+    Parameters
+    ----------
+    points : ndarray, shape (N, 3), float64
+    rays : ndarray, shape (N, 3), float64
+        Unit directions from each point toward its sensor (zero rows are left out).
+    tol : float, default 1e-6
+
+    Returns
+    -------
+    ndarray (3,) float64 or None
+    """
+    ok = np.einsum("ij,ij->i", rays, rays) > 0.5
+    if ok.sum() < 2:
+        return None
+    p, r = points[ok], rays[ok]
+    # sum over the rays of the projection across each, (I - r r^T), and of its product with the point
+    a = len(p) * np.eye(3) - r.T @ r
+    b = p.sum(axis=0) - r.T @ np.einsum("ij,ij->i", r, p)
+    w = np.linalg.eigvalsh(a)
+    if not w[0] > 1e-9 * w[-1]:
+        return None
+    s = np.linalg.solve(a, b)
+    d = p - s
+    miss = np.linalg.norm(d - r * np.einsum("ij,ij->i", d, r)[:, None], axis=1)
+    extent = float(np.linalg.norm(np.ptp(p, axis=0)))
+    return s if float(miss.max()) <= tol * max(extent, float(np.abs(s).max()), np.finfo(float).tiny) else None
+
+
+#: a station sees all around: 95 % of its points lie further than this from the mean direction it sees them in
+#: (a depth camera's frame: its half field of view, about 30 deg)
+_STATION_HALF_ANGLE = np.pi / 2
+
+
+def _station(uq: np.ndarray, nearest: np.ndarray, place: np.ndarray) -> bool:
+    """Whether distinct points ``uq`` are a scanner's station at ``place``: sampled from there
+    (:func:`origin_sampling`, ``nearest`` each point's distance to its nearest other point), which sees more than a
+    hemisphere of them (:data:`_STATION_HALF_ANGLE`)."""
+    if not origin_sampling(uq, nearest, place)[0]:
+        return False
+    d = uq - place
+    d /= np.maximum(np.linalg.norm(d, axis=1), np.finfo(float).tiny)[:, None]
+    mean = d.mean(axis=0)
+    size = float(np.linalg.norm(mean))
+    if not size > 1e-12:
+        return True
+    return float(np.quantile(np.arccos(np.clip(d @ (mean / size), -1.0, 1.0)), 0.95)) > _STATION_HALF_ANGLE
+
+
+def _thin_kind(uq: np.ndarray, nearest: np.ndarray, tree: cKDTree, k0: int, seed: int,
+               stations: bool) -> tuple[int, bool, bool, bool]:
+    """:func:`widen_k`'s ``(k, scanlines, sparse)`` for distinct points ``uq`` from ``k0``, and whether to thin them
+    (:func:`thinned_pca`): ``stations`` (:func:`_station`) without scanlines, or whose "scanlines" are gone once
+    thinned (the circles near a coarse station's zenith: 1 deg steps, 1.9 % of its 12-point neighbourhoods along
+    lines, none once thinned; a spinning LiDAR's rings stay lines)."""
+    k_lines, scanlines, sparse = widen_k(uq, k0, seed=seed, tree=tree)
+    voxel = float(np.median(nearest))
+    thin = stations and voxel > 2.0 ** -40  # (thinned_pca's voxel bound)
+    if thin and scanlines:
+        few = _thinned(uq, voxel)
+        if float((neighbourhood_spread(few, k0, seed=seed) < _LINE_SPREAD).mean()) <= _SCANLINE_SHARE:
+            return int(k0), False, False, True
+        thin = False
+    return k_lines, scanlines, sparse, thin
+
+
+#: at most this many distinct sensor positions are tested one by one as stations (:func:`station_voxel`)
+_MAX_STATIONS = 64
+#: ... each with at least this many points
+_MIN_STATION_POINTS = 1000
+
+
+def station_voxel(points: np.ndarray, sensors=None, *, seed: int = 0) -> float | None:
+    """The voxel edge to thin ``points`` with (:func:`thinned_pca`), in their units, or ``None``: not a station.
+
+    ``points`` are thinned where they are a scanner's station, or several merged: sampled from its place, which
+    sees all around it (:func:`_station`), with no scanlines (:func:`widen_k`) left once thinned. The voxel is
+    the median distance from a point to its nearest other point (of the whole cloud).
+
+    Parameters
+    ----------
+    points : ndarray, shape (N, 3), float64
+        Validated points.
+    sensors : None, ndarray (3,) or (N, 3), optional
+        Where each point's sensor was: ``None`` the origin (a cloud in its scanner's frame), one position, or one
+        per point (merged stations: each distinct position, up to 64 of them, must be a station of its own
+        points, at least 1000 of each).
+    seed : int, default 0
+        Seed of the noise statistic's and the scanline test's queries.
+
+    Returns
+    -------
+    float or None
+    """
+    lo, hi = points.min(axis=0), points.max(axis=0)
+    centre, scale = (lo + hi) / 2.0, float(np.linalg.norm(hi - lo))
+    q = (points - centre) / scale
+    place = np.zeros(3) if sensors is None else np.asarray(sensors, dtype=np.float64)
+    if place.ndim == 1:
+        groups = [(np.ones(len(q), dtype=bool), (place - centre) / scale)]
+    else:
+        where, group = np.unique(place, axis=0, return_inverse=True)
+        group = group.reshape(-1)
+        if len(where) > _MAX_STATIONS:
+            return None
+        groups = [(group == g, (where[g] - centre) / scale) for g in range(len(where))]
+    for sel, at in groups:
+        if sel.sum() < min(_MIN_STATION_POINTS, len(q)):
+            return None
+        own = np.unique(q[sel], axis=0)
+        if len(own) < 3 or not _station(own, cKDTree(own).query(own, k=2)[0][:, 1], at):
+            return None
+    uq = np.unique(q, axis=0)
+    if len(uq) < 3:
+        return None
+    tree = cKDTree(uq)
+    nearest = tree.query(uq, k=2)[0][:, 1]
+    k0 = choose_k(noise_statistic(uq, seed=seed), len(uq))
+    if not _thin_kind(uq, nearest, tree, k0, seed, True)[3]:
+        return None
+    return float(np.median(nearest)) * scale
+
+
+def _thinned(points: np.ndarray, voxel: float) -> np.ndarray:
+    """The mean of the points in each occupied voxel of edge ``voxel`` (rows in the order of their voxels)."""
+    if not voxel > 0 or float(np.max(np.ptp(points, axis=0))) / voxel > 2.0 ** 40:
+        raise ValueError(f"voxel must be positive and at least 2**-40 of the extent; got {voxel!r}")
+    cells = np.floor((points - points.min(axis=0)) / voxel).astype(np.int64)
+    _, cell, count = np.unique(cells, axis=0, return_inverse=True, return_counts=True)
+    cell = cell.reshape(-1)
+    out = np.stack([np.bincount(cell, weights=points[:, j], minlength=len(count)) for j in range(3)], axis=1)
+    return out / count[:, None]
+
+
+def thinned_pca(points: np.ndarray, k: int, *, voxel: float | None = None, nearest: np.ndarray | None = None,
+                chunk: int = 16384) -> np.ndarray:
+    """PCA normals at every point from the ``k`` nearest points of the cloud thinned to one point per voxel.
+
+    A scanner at the origin steps its beam by fixed angles, so where its azimuth circles converge (the
+    zenith of a terrestrial station, the ceiling above it) the points crowd along circles far closer
+    than the circles lie apart, and closer than the range noise: a neighbourhood of ``k`` of them is a
+    curtain of noise across one circle, whose plane stands at right angles to the surface (a simulated
+    station, BENCHMARKS.md section 7: 87 deg off within 5 deg of the zenith at 12 neighbours, 40 deg at 96).
+    Thinned to one point per voxel of the median nearest-neighbour distance (each voxel's points replaced by
+    their mean), those regions keep about the spacing of the rest of the cloud, and the ``k`` nearest span
+    several circles; where the points are already as far apart as a voxel, the neighbourhoods are nearly
+    those of the whole cloud.
+
+    Parameters
+    ----------
+    points : ndarray, shape (N, 3), float64
+        Distinct finite points.
+    k : int
+        Neighbours from the thinned cloud per point (at most its size).
+    voxel : float, optional
+        Edge of the voxels. Default: the median distance from a point to its nearest other point.
+    nearest : ndarray, shape (N,), optional
+        Each point's distance to its nearest other point (to find the default ``voxel`` without a search).
+    chunk : int, default 16384
+        Points per KD-tree query and eigen-decomposition block.
+
+    Returns
+    -------
+    ndarray, shape (N, 3), float64
+        Unit normals (unsigned).
+    """
+    if voxel is None:
+        nearest = cKDTree(points).query(points, k=2)[0][:, 1] if nearest is None else nearest
+        voxel = float(np.median(nearest))
+    thin = _thinned(points, voxel)
+    if len(thin) < 3:  # (voxels as large as the cloud: nothing to thin)
+        thin = points
+    k = int(min(max(k, 3), len(thin)))
+    tree = cKDTree(thin)
+    out = np.empty_like(points)
+    for a in range(0, len(points), chunk):
+        _, nb = tree.query(points[a:a + chunk], k=k)
+        x = thin[nb.reshape(-1, k)]
+        x = x - x.mean(axis=1, keepdims=True)
+        out[a:a + chunk] = np.linalg.eigh(np.einsum("nki,nkj->nij", x, x))[1][:, :, 0]
+    return out
 
 
 def _knn_graph(points: np.ndarray, k: int):
@@ -800,8 +994,12 @@ def _validated_initial(pts: np.ndarray, *, viewpoint, k, k_mst, k_orient, sign_r
     check_spans_plane(pts)
     _check_sizes(k=k, k_mst=k_mst, k_orient=k_orient)
     seed = check_seed(seed)
+    rays = as_view_rays(viewpoint, pts)
+    sensors = sensor_positions(viewpoint)
+    # merged stations: each sensor's points are tested, so the verdict is taken here (one sensor: by the rays)
+    thin_voxel = (station_voxel(pts, sensors, seed=seed) or 0.0) if np.ndim(sensors) == 2 else None
     return _initial_normals(pts, k=k, k_mst=k_mst, k_orient=k_orient, sign_repair=sign_repair, seed=seed,
-                            rays=as_view_rays(viewpoint, pts), poisson_signs=bool(poisson_signs))
+                            rays=rays, poisson_signs=bool(poisson_signs), thin_voxel=thin_voxel)
 
 
 def _check_sizes(**sizes) -> None:
@@ -897,7 +1095,7 @@ def _initial_normals(pts: np.ndarray, *, k: int | None = None, k_mst: int | None
                      k_orient: int | None = None, sign_repair: bool = True, seed: int = 0,
                      rays: np.ndarray | None = None, drop_isolated: bool = True,
                      origin_rule: bool = True, poisson_signs: bool = False, wall_signs: bool = True,
-                     closed_hint: np.ndarray | None = None) -> _Oriented:
+                     closed_hint: np.ndarray | None = None, thin_voxel: float | None = None) -> _Oriented:
     """:func:`estimate_initial_normals` on validated input: points finite ``(N, 3) float64``, N >= 3,
     spanning a plane; ``rays`` ``None`` or unit ``(N, 3)`` directions toward each point's sensor.
 
@@ -907,6 +1105,12 @@ def _initial_normals(pts: np.ndarray, *, k: int | None = None, k_mst: int | None
     ``closed_hint`` (N,) bool: points known to lie on a closed surface of a larger cloud (a tile of it,
     :func:`closed_points`); a component most of whose points it names counts as closed even where the piece
     of it in ``pts`` is open by itself (its sign outward, the walls' pass run on it).
+
+    ``thin_voxel``: where the caller decided for the whole cloud (:func:`station_voxel`; tiles of one, merged
+    stations), the voxel edge in the points' units to thin them with, or 0 not to; ``None``: decided here.
+    Where the cloud is a scanner's station (:func:`_station`: sampled from one place that sees all around it,
+    the one sensor ``rays`` point to, :func:`common_sensor`, or without them the origin) and has no scanlines,
+    the normals come from the cloud thinned to its median spacing (:func:`thinned_pca`).
 
     ``wall_signs=False``: no signs across thin walls (:func:`ocmg_o3d.walls.wall_signs`; the initialiser
     before 2026-12-21, kept for the ablation).
@@ -932,7 +1136,8 @@ def _initial_normals(pts: np.ndarray, *, k: int | None = None, k_mst: int | None
             sub = _initial_normals(pts[~iso], k=k, k_mst=k_mst, k_orient=k_orient, sign_repair=sign_repair,
                                    seed=seed, rays=None if rays is None else rays[~iso], origin_rule=origin_rule,
                                    poisson_signs=poisson_signs, wall_signs=wall_signs,
-                                   closed_hint=None if closed_hint is None else closed_hint[~iso])
+                                   closed_hint=None if closed_hint is None else closed_hint[~iso],
+                                   thin_voxel=thin_voxel)
             normals, guess, across = fill_isolated(pts, ~iso, sub.normals, sub.guess, sub.across)
             closed = None
             if sub.closed is not None:
@@ -951,7 +1156,17 @@ def _initial_normals(pts: np.ndarray, *, k: int | None = None, k_mst: int | None
     # the MST's choice below reads the statistic only where it read it before the scanline test needed it
     mst_stat = stat if k is None or sign_repair or poisson_signs else float("nan")
     k0 = choose_k(stat, n)
-    k_lines, scanlines, sparse_lines = widen_k(uq, k0, seed=seed, tree=tree)
+    voxel = float(np.median(dist[:, 1]))  # thinned_pca's default, in the normalised frame
+    if thin_voxel is None:  # a station here: seen from the origin, or from the one place the rays meet
+        place = -centre / scale if rays is None else common_sensor(pts, rays)
+        if rays is not None and place is not None:
+            place = (place - centre) / scale
+        k_lines, scanlines, sparse_lines, thin = _thin_kind(uq, dist[:, 1], tree, k0, seed,
+                                                            place is not None and _station(uq, dist[:, 1], place))
+    elif thin_voxel > 0:  # the caller's verdict: its circles, if they read as lines, are a station's
+        k_lines, scanlines, sparse_lines, thin, voxel = int(k0), False, False, True, float(thin_voxel) / scale
+    else:
+        (k_lines, scanlines, sparse_lines), thin = widen_k(uq, k0, seed=seed, tree=tree), False
     k_wide = 0  # scanlines too sparse for one k: the points whose k-neighbourhood is a line take k_wide's normal
     if k is None:
         k = k_lines
@@ -961,10 +1176,17 @@ def _initial_normals(pts: np.ndarray, *, k: int | None = None, k_mst: int | None
     # the default guide size is capped like k (a fifth of a small cloud); an explicit one is kept
     k_orient = int(min(k_orient, n) if k_orient is not None else min(_K_ORIENT, max(k, n // 5)))
     k_mst = int(min(k_mst if k_mst is not None else _K_MST, n - 1))
+    origin = -centre / scale  # the file's origin, in the normalised frame
+
+    def pca(size: int) -> np.ndarray:
+        # a scanner's station: the neighbourhoods come from the cloud thinned to its median spacing, where the
+        # scanner's circles crowd near its zenith
+        return thinned_pca(uq, size, voxel=voxel) if thin else _pca_o3d(uq, max(size, 3))
+
     # with an MST to run and a guide of its own size, the fine PCA runs in a thread beside the MST (not on the
     # largest clouds and tiles, where its neighbour lists would add to the MST's memory)
-    overlap = rays is None and k_orient != k and _OVERLAP_MIN_POINTS <= n <= _OVERLAP_MAX_POINTS
-    normals = None if overlap else _pca_o3d(uq, max(k, 3))
+    overlap = rays is None and k_orient != k and _OVERLAP_MIN_POINTS <= n <= _OVERLAP_MAX_POINTS and not thin
+    normals = None if overlap else pca(k)
 
     kg = min(_GRAPH_K, n - 1)
     rows, cols = np.repeat(np.arange(n), kg), nbrs[:, 1:kg + 1].ravel()
@@ -996,10 +1218,10 @@ def _initial_normals(pts: np.ndarray, *, k: int | None = None, k_mst: int | None
         # a sensor saw every point: each normal faces its own sensor (Open3D's towards-camera rule, per point)
         out = face(normals[inverse], rays)
         info = InitInfo(k, k_mst, stat, n, int(n_comp), 0, 0, orientation="viewpoint", scanlines=scanlines,
-                        sparse_scanlines=sparse_lines)
+                        sparse_scanlines=sparse_lines, thinned=thin)
         return _Oriented(out, info, rays, np.zeros(len(pts), dtype=bool))
 
-    guide = normals.copy() if k_orient == k else own_frames(_pca_o3d(uq, max(k_orient, 3)), k_orient)
+    guide = normals.copy() if k_orient == k else own_frames(pca(k_orient), k_orient)
     # the k-th neighbour distance as a per-point area proxy for the volume test
     spacing = dist[:, kg]
     area = spacing * spacing
@@ -1105,7 +1327,6 @@ def _initial_normals(pts: np.ndarray, *, k: int | None = None, k_mst: int | None
     guess = np.zeros(n, dtype=bool)
     view = None
     out_rays = None
-    origin = -centre / scale  # the file's origin, in the normalised frame
     # a cloud stored in its camera's frame: every point of an open component faces the origin. Closed
     # components keep pointing outward: one view cannot hold a closed surface (what a camera sees faces it,
     # and such a surface has a vector area of at least cos(field of view) of its area, so it is open), and
@@ -1121,7 +1342,8 @@ def _initial_normals(pts: np.ndarray, *, k: int | None = None, k_mst: int | None
     regions = _sign_regions(uq, seen, label, nbrs)
     # scanlines (a spinning LiDAR, its frames stored in its own frame), or spacing that grows with the range from the
     # origin (a terrestrial scanner's station): seen from all around, so no field of view
-    panoramic = scanlines or origin_sampling(uq, dist[:, 1], origin)[0]
+    # (a tile of a station: the whole cloud's verdict)
+    panoramic = scanlines or thin or origin_sampling(uq, dist[:, 1], origin)[0]
     ok, stats = origin_is_sensor(uq, seen, area, regions, origin=origin, panoramic=panoramic)
     if ok and origin_rule and reclosed.any():
         closed[reclosed] = False
@@ -1178,7 +1400,7 @@ def _initial_normals(pts: np.ndarray, *, k: int | None = None, k_mst: int | None
     out = normals[inverse]
     info = InitInfo(k, k_mst, stat, n, int(n_comp), flipped, repaired, orientation=orientation,
                     open_points=int(open_pts[inverse].sum()), poisson_points=checked, scanlines=scanlines,
-                    sparse_scanlines=sparse_lines)
+                    sparse_scanlines=sparse_lines, thinned=thin)
     return _Oriented(out, info, out_rays, guess[inverse], None if across is None or (across > 0).all() else
                      across[inverse], closed[label][inverse], view)
 

@@ -7,7 +7,8 @@ from pathlib import Path
 
 import numpy as np
 
-from ._validation import as_normals, as_points, as_view_rays, check_seed, check_spans_plane, is_integral, is_real
+from ._validation import (as_normals, as_points, as_view_rays, check_seed, check_spans_plane, is_integral, is_real,
+                          sensor_positions)
 from .viewpoint import face
 
 __all__ = ["refine_normals", "refine_normals_array", "select_queries", "resolve_device", "MODES", "DEVICES",
@@ -315,12 +316,15 @@ def refine_normals_array(points, *, viewpoint=None, init=None, model=None, mode:
 
 
 def _validated(pts: np.ndarray, init, viewpoint) -> tuple:
-    """The public functions' checks after ``as_points``: ``(init (N, 3) unit or None, rays or None)``."""
+    """The public functions' checks after ``as_points``: ``(init (N, 3) unit or None, rays or None, sensors)``;
+    ``sensors`` as :func:`ocmg_o3d.initializer.station_voxel` takes them (``None``: the origin), ``False`` for a
+    far sensor."""
     check_spans_plane(pts)
     if isinstance(init, str):  # refine_normals takes "cloud"; the array core has no cloud to take it from
         raise ValueError(f"init must be an (N, 3) array or None here; got the string {init!r} "
                          "(init='cloud' is refine_normals' option for an Open3D cloud's own normals)")
-    return (None if init is None else as_normals(init, len(pts), name="init")), as_view_rays(viewpoint, pts)
+    rays = as_view_rays(viewpoint, pts)
+    return (None if init is None else as_normals(init, len(pts), name="init")), rays, sensor_positions(viewpoint)
 
 
 #: What ``device=`` accepts besides ``"cuda:N"``.
@@ -366,20 +370,30 @@ def _check_options(*, mode, batch_size, flip_margin, max_tile_points, precision,
         raise ValueError(f"precision must be one of {PRECISIONS}; got {precision!r}")
 
 
-def _refine_array(pts: np.ndarray, init: np.ndarray | None, rays: np.ndarray | None, *, model, mode: str,
-                  batch_size: int, seed: int, flip_margin: float, max_tile_points: int | None, precision: str,
-                  progress: bool, device: str = "cpu", origin_rule: bool = True, confidence: bool = True,
-                  poisson_signs: bool = False, closed_hint: np.ndarray | None = None):
+def _refine_array(pts: np.ndarray, init: np.ndarray | None, rays: np.ndarray | None, sensors=None, *, model,
+                  mode: str, batch_size: int, seed: int, flip_margin: float, max_tile_points: int | None,
+                  precision: str, progress: bool, device: str = "cpu", origin_rule: bool = True,
+                  confidence: bool = True, poisson_signs: bool = False, closed_hint: np.ndarray | None = None):
     """:func:`refine_normals_array` on validated input: ``pts`` finite ``(N, 3) float64`` spanning a plane,
     ``init`` None or unit ``(N, 3) float64``, ``rays`` None or unit directions toward each point's sensor,
     options checked. Returns ``(normals, confidence)``; the confidence is ``None`` when not asked for (and
     then, unless ``flip_margin < 1``, the sign heads, whose only other use is flipping, do not run).
-    ``closed_hint``: see :func:`ocmg_o3d.initializer._initial_normals` (one piece only; tiles get their own)."""
+    ``closed_hint``: see :func:`ocmg_o3d.initializer._initial_normals` (one piece only; tiles get their own).
+    ``sensors``: see :func:`_validated`; whether the cloud is a scanner's station is decided on the whole cloud
+    (tiles, merged stations, the caller's normals) or by the initialiser."""
+    from .initializer import station_voxel
+
     net = _inference_net(_resolve_model(model)).to(device)
-    if max_tile_points is None or len(pts) <= max_tile_points:
+    tiled = max_tile_points is not None and len(pts) > max_tile_points
+    thin_voxel = None  # the initialiser decides
+    if sensors is False:  # a far sensor: no station
+        thin_voxel = 0.0
+    elif tiled or init is not None or np.ndim(sensors) == 2:
+        thin_voxel = station_voxel(pts, sensors, seed=seed) or 0.0
+    if not tiled:
         return _refine_cloud(pts, init, net, mode, batch_size, seed, flip_margin, progress, precision=precision,
                              rays=rays, origin_rule=origin_rule, confidence=confidence, poisson_signs=poisson_signs,
-                             closed_hint=closed_hint)
+                             closed_hint=closed_hint, thin_voxel=thin_voxel)
     from .tiling import patch_margin, process_in_tiles
 
     margin = patch_margin(pts, net.config.n_patch, seed=seed)
@@ -393,7 +407,7 @@ def _refine_array(pts: np.ndarray, init: np.ndarray | None, rays: np.ndarray | N
         nt, ct = _refine_cloud(p, None if init is None else init[idx], net, mode, batch_size, seed, flip_margin,
                                False, precision=precision, rays=None if rays is None else rays[idx],
                                confidence=confidence, poisson_signs=poisson_signs,
-                               closed_hint=None if closed is None else closed[idx])
+                               closed_hint=None if closed is None else closed[idx], thin_voxel=thin_voxel)
         return nt, np.zeros(len(p)) if ct is None else ct
 
     normals, conf, _ = process_in_tiles(pts, one_tile, max_points=int(max_tile_points), margin=margin,
@@ -407,9 +421,11 @@ def _refine_array(pts: np.ndarray, init: np.ndarray | None, rays: np.ndarray | N
 
 def _refine_cloud(pts, init, net, mode, batch_size, seed, flip_margin, progress, *, parts: bool = False,
                   precision: str = "float32", rays: np.ndarray | None = None, origin_rule: bool = True,
-                  confidence: bool = True, poisson_signs: bool = False, closed_hint: np.ndarray | None = None):
+                  confidence: bool = True, poisson_signs: bool = False, closed_hint: np.ndarray | None = None,
+                  thin_voxel: float | None = None):
     """:func:`refine_normals_array` on one validated cloud (or tile); ``init`` None or unit normals;
-    ``closed_hint``: see :func:`ocmg_o3d.initializer._initial_normals`.
+    ``closed_hint``, ``thin_voxel``: see :func:`ocmg_o3d.initializer._initial_normals` (with the caller's
+    normals, ``None`` is decided here as for a cloud in its scanner's frame).
 
     Isolated points (:func:`ocmg_o3d.initializer.isolated_points`) are left
     out: the others get the normals they would get without them; each
@@ -435,7 +451,7 @@ def _refine_cloud(pts, init, net, mode, batch_size, seed, flip_margin, progress,
                             flip_margin, progress, parts=parts, precision=precision,
                             rays=None if rays is None else rays[keep], origin_rule=origin_rule,
                             confidence=confidence, poisson_signs=poisson_signs,
-                            closed_hint=None if closed_hint is None else closed_hint[keep])
+                            closed_hint=None if closed_hint is None else closed_hint[keep], thin_voxel=thin_voxel)
         res = fill_isolated(pts, keep, *res)
         if rays is not None and not parts:
             res[0][iso] = face(res[0][iso], rays[iso])
@@ -444,18 +460,20 @@ def _refine_cloud(pts, init, net, mode, batch_size, seed, flip_margin, progress,
         return res
     guess = across = view = oriented = None
     sparse_lines = False  # most neighbourhoods along a spinning LiDAR's scanlines (initializer.widen_k)
+    thinned = False  # a scanner's station: its normals from the cloud thinned (initializer.thinned_pca)
     one_view = False  # open points without a sensor that one sensor could have seen (a depth frame, sensor unknown)
     check = False  # the Poisson check of the refined signs (noisy closed clouds, built-in initialiser)
     if init is None:
         from .initializer import refined_check_due
 
         oriented = _initial_normals(pts, seed=seed, rays=rays, drop_isolated=False, origin_rule=origin_rule,
-                                    poisson_signs=poisson_signs, closed_hint=closed_hint)
+                                    poisson_signs=poisson_signs, closed_hint=closed_hint, thin_voxel=thin_voxel)
         init, rays, guess, across = oriented.normals, oriented.rays, oriented.guess, oriented.across
         one_view = oriented.view is not None and oriented.view[0]
         if one_view and not parts:  # the place found stands in for the view's sensor, up to the global sign
             view = (oriented.view[1]["place"], oriented.view[1]["side"])
         sparse_lines = oriented.info.sparse_scanlines
+        thinned = oriented.info.thinned
         if across is not None:
             # the selector and the network see the sides of thin walls agreeing, as the MST left them and as in
             # training (on the clean narrow gap of BENCHMARKS.md section 4r, unoriented 6.41 with the walls'
@@ -466,16 +484,22 @@ def _refine_cloud(pts, init, net, mode, batch_size, seed, flip_margin, progress,
         # hollow sphere of BENCHMARKS.md section 4r: 0.1 % of the points reversed, oriented 2.03 -> 4.83)
         check = check and oriented.across is None
     elif not parts:  # the caller's initial normals: the same test on its points
-        from .initializer import choose_k, noise_statistic, widen_k
+        from .initializer import choose_k, noise_statistic, station_voxel, widen_k
 
         uq = np.unique(pts, axis=0)
         sparse_lines = widen_k(uq, choose_k(noise_statistic(uq, seed=seed), len(uq)), seed=seed)[2]
-    if sparse_lines and not parts:  # (parts, which return votes, are not gated; no caller asks for them)
+        if thin_voxel is None:
+            thin_voxel = 0.0 if rays is not None else station_voxel(pts, seed=seed)
+        thinned = not sparse_lines and bool(thin_voxel)
+    if (sparse_lines or thinned) and not parts:  # (parts, which return votes, are not gated; no caller asks for them)
         # scanlines that one doubling of k does not span (a VLP-16's sweep, one or merged): the selector's fits of
         # 16-32 points and the network's patches lie along rings, unlike anything they were trained on, and turn
         # the initial normals (simulated sweeps of a room, five meshes: unoriented RMSE 11.44 -> 32.21; homer's
         # three merged sweeps 9.54 -> 26.08; on an OS1-64's denser rings they gain, 7.44 -> 6.83 on 23; BENCHMARKS.md
-        # section 7); they are kept, with no confidence but the sensor's
+        # section 7); they are kept, with no confidence but the sensor's. So are a scanner's station's
+        # (thinned): the selector's fits crowd along the circles near its zenith as the initialiser's PCA did
+        # before it thinned them (six simulated stations, BENCHMARKS.md section 7: unoriented RMSE 3.91 -> 16.40 on
+        # the first)
         return _apply_sensor(oriented.normals.copy() if oriented is not None else init.copy(),
                              np.zeros(len(pts)) if confidence else None, rays, guess, points=pts, view=view)
     cfg = net.config

@@ -6,8 +6,12 @@ seeds it), casts the sweep and draws, for Open3D PCA at k = 12 and at k = 30 (to
 ``ocmg_o3d`` without a viewpoint, the points coloured by their unoriented error (0 blue .. 45 deg and above
 red) and by their oriented error (0 blue .. 90 deg and above red: reversed), seen from above and behind the
 sensor. Prints each row's unoriented and oriented RMSE and facing %.
+With ``--lidar tls`` (a terrestrial scanner's station) the unoriented error is drawn on the ceiling (the points
+more than 45 deg above the station's horizon) seen from below the station, where its circles crowd near the
+zenith, and the oriented error on the rest of the room, from above.
 
     python scripts/plot_lidar_sweep.py --shape homer --lidar vlp16 --out gallery/lidar_vlp16_homer.png
+    python scripts/plot_lidar_sweep.py --shape homer --lidar tls --out gallery/tls_station_homer.png
 """
 from __future__ import annotations
 
@@ -19,7 +23,7 @@ def main(argv=None) -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--shape", default="homer", help="a mesh of the split")
     ap.add_argument("--split", default="test")
-    ap.add_argument("--lidar", default="vlp16", choices=("vlp16", "os64"))
+    ap.add_argument("--lidar", default="vlp16", choices=("vlp16", "os64", "tls"))
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--out", required=True, help="PNG file")
     a = ap.parse_args(argv)
@@ -60,10 +64,17 @@ def main(argv=None) -> None:
     d = obj[:2] / (np.linalg.norm(obj[:2]) or 1.0)
     eye = np.array([-6.0 * d[0], -6.0 * d[1], 9.0])
     r = Renderer(560, 420)
-    images = [r.cloud(p, error_colors(e, vmax=45.0), eye=eye, point_size=2.0) for e in err.values()]
-    images += [r.cloud(p, error_colors(e, vmax=90.0), eye=eye, point_size=2.0) for e in oerr.values()]
+    top = bottom = np.ones(len(p), dtype=bool)
+    top_eye, what = eye, "sweep"
+    if a.lidar == "tls":  # the ceiling from below the station; the rest of the room from above
+        top = p[:, 2] > np.linalg.norm(p[:, :2], axis=1)  # more than 45 deg above the horizon
+        bottom, top_eye = ~top, np.array([0.0, 0.0, -1.0])
+        what = "station (first three: its ceiling from below; last three: the room below it from above)"
+    images = [r.cloud(p[top], error_colors(e[top], vmax=45.0), eye=top_eye, point_size=2.0) for e in err.values()]
+    images += [r.cloud(p[bottom], error_colors(e[bottom], vmax=90.0), eye=eye, point_size=2.0)
+               for e in oerr.values()]
     _panel(images, titles + otitles, a.out,
-           f"{a.lidar} sweep of a room with {a.shape} ({len(p)} points, sensor at the origin): unoriented error "
+           f"{a.lidar} {what} of a room with {a.shape}\n({len(p)} points, sensor at the origin): unoriented error "
            "(blue 0, red >= 45 deg), then oriented error (red >= 90 deg)")
     print("wrote", a.out)
 

@@ -799,7 +799,8 @@ def test_a_terrestrial_station_in_its_own_frame_faces_the_origin_without_a_viewp
     n, info, _ = _init(s.points)
     assert not info.scanlines and info.orientation == "origin", info
     f = scans.facing(n, s.points, s.sensors)
-    assert f >= 99.5, f"{f:.2f} % of the station's points face it; bar 99.5 (measured 99.68)"
+    assert f >= 99.5, f"{f:.2f} % of the station's points face it; bar 99.5 (measured 100.00; 99.68 before the " \
+                      "station's normals came from it thinned)"
     # the same room's surfaces (its first 12 faces) sampled evenly, in the station's frame as to_sensor_frame puts
     # it: not sampled from there (spacing ratio measured 1.180, the station's 0.582)
     even = protocol.sample_mesh(sv, sf[:12], 100_000, np.random.default_rng(0))[0] - [0.0, 0.0, scans.SENSOR_HEIGHT]
@@ -807,3 +808,88 @@ def test_a_terrestrial_station_in_its_own_frame_faces_the_origin_without_a_viewp
         got, st = origin_sampling(p, cKDTree(p).query(p, k=2)[0][:, 1])
         assert got == want, f"{name}: sampled from the origin {got} (range spread {st['range_spread']:.3f}, " \
                             f"spacing ratio {st['ratio']:.3f}; bar 0.75)"
+
+
+@pytest.fixture(scope="module")
+def coarse_station():
+    """A terrestrial station of 1 deg steps (about 53K points) in a room with a sphere, in the station's frame."""
+    from unittest import mock
+
+    sv, sf = scans.room_scene([_mesh("sphere")], seed=5)
+    with mock.patch.dict(scans.TERRESTRIAL, {"coarse": (150, -60.0, 89.0, 1.0, 0.003)}):
+        return scans.to_sensor_frame(scans.lidar_scan(sv, sf, lidar="coarse", seed=6))
+
+
+def test_a_station_takes_its_normals_from_the_cloud_thinned_where_its_circles_crowd(coarse_station):
+    """Near a station's zenith its azimuth circles lie closer than the range noise: 12 neighbours are a curtain of
+    noise across one circle, at right angles to the ceiling. Thinned to the median spacing, they span several."""
+    import open3d as o3d
+
+    s = coarse_station
+    n, info, _ = _init(s.points)
+    # its crowded circles read as scanlines (1.9 % of the neighbourhoods along lines); thinned, they are not
+    assert info.thinned and not info.scanlines and info.orientation == "origin", info
+    zenith = np.degrees(np.arcsin(s.points[:, 2] / np.linalg.norm(s.points, axis=1))) > 80.0
+    pc = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(s.points))
+    pc.estimate_normals(o3d.geometry.KDTreeSearchParamKNN(info.k))
+    plain = np.asarray(pc.normals)
+    got = {"all": _unoriented_rmse(n, s.normals), "zenith": _unoriented_rmse(n[zenith], s.normals[zenith]),
+           "plain zenith": _unoriented_rmse(plain[zenith], s.normals[zenith])}
+    assert got["plain zenith"] > 60.0, f"{got}: the case no longer tests the crowding (measured 83.85)"
+    assert got["all"] <= 6.0 and got["zenith"] <= 3.0, f"{got}; bars 6 and 3 deg (measured 4.45, 1.56)"
+    assert scans.facing(n, s.points, s.sensors) == 100.0
+    # the refiner keeps them (its selector's fits crowd as the PCA did), with or without the sensor given
+    assert np.array_equal(oc.refine_normals_array(s.points, return_confidence=False), n)
+    # the station moved away from the origin, the sensor given as a position: thinned the same way
+    shift = np.array([10.0, -4.0, 2.0])
+    nv, infov, _ = _init(s.points + shift, viewpoint=shift)
+    assert infov.thinned and infov.orientation == "viewpoint", infov
+    moved = _unoriented_rmse(nv, s.normals)
+    assert abs(moved - got["all"]) < 0.05, f"unoriented {moved:.3f} moved, {got['all']:.3f} in place"
+
+
+def test_only_a_station_that_sees_all_around_is_thinned(coarse_station):
+    """A depth camera's frame is also sampled from its sensor (the real Kinect frames pass origin_sampling), but
+    its field of view is narrow: no thinning there, nor with a sensor per point or a far one."""
+    from ocmg_o3d.initializer import common_sensor, station_voxel
+
+    p = coarse_station.points
+    voxel = station_voxel(p)
+    nearest = cKDTree(p).query(p, k=2)[0][:, 1]
+    assert voxel is not None and abs(voxel - np.median(nearest)) < 1e-6, (voxel, np.median(nearest))
+    shift = np.array([10.0, -4.0, 2.0])  # the station elsewhere, its position given
+    assert abs(station_voxel(p + shift, shift) - voxel) < 1e-6
+    d = p / np.linalg.norm(p, axis=1, keepdims=True)
+    frame = p[d @ np.array([1.0, 0.0, 0.0]) > np.cos(np.radians(30.0))]  # a 30 deg half field of view
+    assert len(frame) > 2000 and station_voxel(frame) is None, len(frame)
+    np.testing.assert_allclose(common_sensor(p, -d), 0.0, atol=1e-9)
+    far = np.broadcast_to([0.0, 0.0, 1.0], p.shape)
+    own = np.random.default_rng(0).normal(size=p.shape) + [0.0, 0.0, 5.0]  # a sensor per point
+    own_rays = (own - p) / np.linalg.norm(own - p, axis=1, keepdims=True)
+    assert common_sensor(p, far) is None and common_sensor(p, own_rays) is None
+    assert station_voxel(p, own) is None
+
+
+def test_merged_stations_and_a_station_in_tiles_are_thinned_too(coarse_station):
+    """Two stations of one room registered into its frame, each point with its station: each is tested as a
+    station of its own points, and the whole cloud is thinned. A station refined in tiles is thinned as a whole."""
+    from unittest import mock
+
+    s = coarse_station
+    zenith = np.degrees(np.arcsin(s.points[:, 2] / np.linalg.norm(s.points, axis=1))) > 80.0
+    tiles = oc.refine_normals_array(s.points, max_tile_points=len(s.points) // 4, return_confidence=False)
+    got = _unoriented_rmse(tiles[zenith], s.normals[zenith])
+    assert got <= 3.0, f"near the zenith, in 4 tiles: {got:.2f} deg; bar 3 (measured 1.71; 31.76 when each tile " \
+                       "decided by itself)"
+    sv, sf = scans.room_scene([_mesh("sphere")], seed=5)
+    places = [(0.0, 0.0, scans.SENSOR_HEIGHT), (-3.0, 1.5, scans.SENSOR_HEIGHT)]
+    with mock.patch.dict(scans.TERRESTRIAL, {"coarse": (150, -60.0, 89.0, 1.0, 0.003)}):
+        two = [scans.lidar_scan(sv, sf, at, lidar="coarse", seed=7 + i) for i, at in enumerate(places)]
+    p, truth, sensors = (np.concatenate([getattr(x, a) for x in two]) for a in ("points", "normals", "sensors"))
+    n, info, _ = _init(p, viewpoint=sensors)
+    rel = p - sensors
+    up = np.degrees(np.arcsin(rel[:, 2] / np.linalg.norm(rel, axis=1))) > 80.0
+    got = {"all": _unoriented_rmse(n, truth), "zenith": _unoriented_rmse(n[up], truth[up])}
+    assert info.thinned and info.orientation == "viewpoint", info
+    assert got["all"] <= 6.0 and got["zenith"] <= 3.0, f"{got}; bars 6 and 3 deg"
+    assert scans.facing(n, p, sensors) == 100.0

@@ -14,7 +14,9 @@ Kinds of virtual scan, per mesh (:mod:`ocmg_o3d.eval.scans`):
   (across the line to the mesh) and 2 m behind it, concatenated in the room's frame, each point with its sensor
   (a mapping run's registered sweeps);
 - ``tls``: one station of a terrestrial laser scanner (:data:`ocmg_o3d.eval.scans.TERRESTRIAL`: 0.5 degree
-  steps, no scanlines) at the same place in the same room, stored in its own frame.
+  steps, no scanlines) at the same place in the same room, stored in its own frame;
+- ``tls-merged``: three stations at the places of the merged sweeps, in the room's frame, each point with its
+  station (a registered multi-station scan).
   Their rows also give the unoriented RMSE on the mesh's points alone (the room's walls are most of a sweep).
 
 Estimators (``-vp``: given the sensor position, per point for merged scans):
@@ -48,7 +50,7 @@ __all__ = ["ESTIMATORS", "run_scan_benchmark", "run_real_scans", "scan_table"]
 ESTIMATORS = ("o3d-mst", "o3d-cam", "init", "init-vp", "ocmg", "ocmg-vp")
 KINDS = ("view", "frame", "merged")
 #: kinds of scan that are sweeps of a spinning LiDAR or a terrestrial scanner's station (not in the default ``--kinds``)
-LIDAR_KINDS = ("vlp16", "os64", "vlp16-merged", "os64-merged", "tls")
+LIDAR_KINDS = ("vlp16", "os64", "vlp16-merged", "os64-merged", "tls", "tls-merged")
 
 
 def _o3d_pca(points: np.ndarray, k: int):
