@@ -276,6 +276,15 @@ def _normals(i: int, tiles: list[dict], nbrs: list[int], opts: dict) -> dict:
     core = pts[valid]
     sensor = _tile_sensor(src, pcd, valid, opts)
     rays_core = _rays_of(sensor, core)
+    # a tile that is a scanner's station (one file per station) is thinned as one, halo included: the halo's
+    # points of other stations would make the tile plus halo fail the test
+    thin_voxel = None
+    if sensor is not None:
+        from ._validation import sensor_positions
+        from .initializer import station_voxel
+
+        where = sensor_positions(sensor)
+        thin_voxel = 0.0 if where is False else station_voxel(core, where, seed=opts["seed"]) or 0.0
     lo = np.asarray(me["lo"]) - me["margin"]
     hi = np.asarray(me["hi"]) + me["margin"]
     parts, rays, halo_idx = [core], [rays_core], []
@@ -304,7 +313,7 @@ def _normals(i: int, tiles: list[dict], nbrs: list[int], opts: dict) -> dict:
             hint = h_closed[cKDTree(h_pts).query(ext, workers=-1)[1]]
     with warnings.catch_warnings():  # a tile's global sign is the client's to decide (stitching)
         warnings.simplefilter("ignore", OrientationWarning)
-        normals, conf = _tile_normals(ext, ext_rays, opts, hint)
+        normals, conf = _tile_normals(ext, ext_rays, opts, hint, thin_voxel)
     n_core = len(core)
     label, stats = _components(ext, normals, n_core, np.asarray(opts["center"]))
     if conf is None:
@@ -323,9 +332,11 @@ def _normals(i: int, tiles: list[dict], nbrs: list[int], opts: dict) -> dict:
             "halo_points": len(ext) - n_core, "components": int(len(stats["size"]))}
 
 
-def _tile_normals(ext: np.ndarray, rays: np.ndarray | None, opts: dict, hint: np.ndarray | None = None) -> tuple:
+def _tile_normals(ext: np.ndarray, rays: np.ndarray | None, opts: dict, hint: np.ndarray | None = None,
+                  thin_voxel: float | None = None) -> tuple:
     """``(normals (M,3), confidence (M,) or None)`` of a tile plus halo, by ``opts["method"]``; ``hint``: its
-    points on closed surfaces of the whole cloud (:func:`ocmg_o3d.initializer.closed_points`) (the refiner's
+    points on closed surfaces of the whole cloud (:func:`ocmg_o3d.initializer.closed_points`); ``thin_voxel``:
+    the tile's verdict as a station (:func:`ocmg_o3d.initializer._initial_normals`) (the refiner's
     confidence only with ``save_confidence``: the sign heads run for nothing else). The origin is never
     taken as a tile's sensor (a tile's file frame says nothing about where its sensor was; measured: torus
     tiles around the origin passed the check and 12 % of their points turned inward)."""
@@ -335,10 +346,12 @@ def _tile_normals(ext: np.ndarray, rays: np.ndarray | None, opts: dict, hint: np
         return _refine_array(ext, None, rays, model=opts["model"], mode=opts["mode"], batch_size=opts["batch_size"],
                              seed=opts["seed"], flip_margin=FLIP_MARGIN, max_tile_points=None,
                              precision="float32", progress=False, device=resolve_device(opts["device"]),
-                             origin_rule=False, confidence=opts["save_confidence"], closed_hint=hint)
+                             origin_rule=False, confidence=opts["save_confidence"], closed_hint=hint,
+                             thin_voxel=thin_voxel)
     from .initializer import _initial_normals
 
-    res = _initial_normals(ext, seed=opts["seed"], rays=rays, origin_rule=False, closed_hint=hint)
+    res = _initial_normals(ext, seed=opts["seed"], rays=rays, origin_rule=False, closed_hint=hint,
+                           thin_voxel=thin_voxel)
     return res.normals, np.where(res.guess, 0.5, 1.0)
 
 

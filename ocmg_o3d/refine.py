@@ -373,22 +373,25 @@ def _check_options(*, mode, batch_size, flip_margin, max_tile_points, precision,
 def _refine_array(pts: np.ndarray, init: np.ndarray | None, rays: np.ndarray | None, sensors=None, *, model,
                   mode: str, batch_size: int, seed: int, flip_margin: float, max_tile_points: int | None,
                   precision: str, progress: bool, device: str = "cpu", origin_rule: bool = True,
-                  confidence: bool = True, poisson_signs: bool = False, closed_hint: np.ndarray | None = None):
+                  confidence: bool = True, poisson_signs: bool = False, closed_hint: np.ndarray | None = None,
+                  thin_voxel: float | None = None):
     """:func:`refine_normals_array` on validated input: ``pts`` finite ``(N, 3) float64`` spanning a plane,
     ``init`` None or unit ``(N, 3) float64``, ``rays`` None or unit directions toward each point's sensor,
     options checked. Returns ``(normals, confidence)``; the confidence is ``None`` when not asked for (and
     then, unless ``flip_margin < 1``, the sign heads, whose only other use is flipping, do not run).
     ``closed_hint``: see :func:`ocmg_o3d.initializer._initial_normals` (one piece only; tiles get their own).
     ``sensors``: see :func:`_validated`; whether the cloud is a scanner's station is decided on the whole cloud
-    (tiles, merged stations, the caller's normals) or by the initialiser."""
+    (tiles, merged stations, the caller's normals) or by the initialiser; ``thin_voxel``, where given, is that
+    verdict (:func:`ocmg_o3d.initializer._initial_normals`: a Dask tile's, from its own points)."""
     from .initializer import station_voxel
 
     net = _inference_net(_resolve_model(model)).to(device)
     tiled = max_tile_points is not None and len(pts) > max_tile_points
-    thin_voxel = None  # the initialiser decides
-    if sensors is False:  # a far sensor: no station
+    if thin_voxel is not None:  # the caller's verdict
+        pass
+    elif sensors is False:  # a far sensor: no station
         thin_voxel = 0.0
-    elif tiled or init is not None or np.ndim(sensors) == 2:
+    elif tiled or init is not None or np.ndim(sensors) == 2:  # (else the initialiser decides)
         thin_voxel = station_voxel(pts, sensors, seed=seed) or 0.0
     if not tiled:
         return _refine_cloud(pts, init, net, mode, batch_size, seed, flip_margin, progress, precision=precision,

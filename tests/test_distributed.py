@@ -414,3 +414,35 @@ def test_tiles_cut_through_a_narrow_gap_keep_both_boxes_outward(tmp_path, schedu
     normals = _gather(tmp_path / "out", tiles, len(pts))
     wrong = 100 * (np.einsum("ij,ij->i", normals, truth) < 0).mean()
     assert wrong <= 0.5, f"{wrong:.2f} % of the points reversed (bound 0.5 %)"
+
+
+def test_station_files_are_thinned_each_as_one_station(tmp_path, scheduler):
+    """Two terrestrial stations of one room, one file each with its sensor columns: each tile is a station, so
+    its normals come from it thinned (its circles crowd near the zenith), though its halo holds the other's
+    points (measured before the tile's own verdict: 56.5 deg near the zenith)."""
+    from unittest import mock
+
+    import open3d as o3d
+
+    from ocmg_o3d.eval import scans
+
+    m = o3d.geometry.TriangleMesh.create_sphere(radius=1.0, resolution=40)
+    sv, sf = scans.room_scene([(np.asarray(m.vertices), np.asarray(m.triangles))], seed=5)
+    places = [(0.0, 0.0, scans.SENSOR_HEIGHT), (-3.0, 1.5, scans.SENSOR_HEIGHT)]
+    with mock.patch.dict(scans.TERRESTRIAL, {"coarse": (150, -60.0, 89.0, 1.0, 0.003)}):
+        two = [scans.lidar_scan(sv, sf, at, lidar="coarse", seed=7 + i) for i, at in enumerate(places)]
+    (tmp_path / "in").mkdir()
+    for i, s in enumerate(two):
+        sensor = {f"s{c}": s.sensors[:, j:j + 1].astype(np.float32) for j, c in enumerate("xyz")}
+        oc.write_cloud(tmp_path / "in" / f"station{i}.ply", _cloud(s.points, **sensor))
+    rep = oc.refine_tiles(tmp_path / "in", tmp_path / "out", scheduler=scheduler, method="init",
+                          sensor_fields=("sx", "sy", "sz"), progress=False)
+    assert not rep.failed, rep.failed
+    for i, s in enumerate(two):
+        n = oc.read_cloud(tmp_path / "out" / f"station{i}.ply").point.normals.numpy().astype(np.float64)
+        rel = s.points - s.sensors
+        up = np.degrees(np.arcsin(rel[:, 2] / np.linalg.norm(rel, axis=1))) > 80.0
+        e = np.minimum(_deg(n, s.normals), 180.0 - _deg(n, s.normals))
+        zenith = float(np.sqrt(np.mean(e[up] ** 2)))
+        assert zenith <= 3.0, f"station {i}: {zenith:.2f} deg near its zenith; bar 3 (measured 1.35 / 2.18)"
+        assert scans.facing(n, s.points, s.sensors) == 100.0
