@@ -217,7 +217,12 @@ def refine_normals_array(points, *, viewpoint=None, init=None, model=None, mode:
         some place, every point facing it: a depth frame whose sensor is
         not known, not a thin slab's two sheets nor views from several
         sides), are treated as sensed here too; their global sign stays a
-        guess.
+        guess. Two kinds of scan keep the initial normals as they are, with
+        no selector and no network: a spinning LiDAR's sweep whose scanlines
+        one doubling of ``k`` does not span (a VLP-16's), and a terrestrial
+        scanner's station, one or several merged with their sensors, whose
+        initial normals come from the cloud thinned where its circles crowd
+        (:func:`ocmg_o3d.initializer.thinned_pca`; BENCHMARKS.md section 7).
     mode : {"auto", "fast", "balanced", "accurate"}, default "auto"
         For a patch-to-patch model, how many query patches to run:
         ``fast`` spaces queries one kept-neighbourhood apart and drops those
