@@ -392,11 +392,9 @@ def _refine_array(pts: np.ndarray, init: np.ndarray | None, rays: np.ndarray | N
 
     net = _inference_net(_resolve_model(model)).to(device)
     tiled = max_tile_points is not None and len(pts) > max_tile_points
-    if thin_voxel is not None:  # the caller's verdict
-        pass
-    elif sensors is False:  # a far sensor: no station
+    if thin_voxel is None and sensors is False:  # a far sensor: no station
         thin_voxel = 0.0
-    elif tiled or init is not None or np.ndim(sensors) == 2:  # (else the initialiser decides)
+    elif thin_voxel is None and (tiled or init is not None or np.ndim(sensors) == 2):  # (else the initialiser's)
         thin_voxel = station_voxel(pts, sensors, seed=seed) or 0.0
     if not tiled:
         return _refine_cloud(pts, init, net, mode, batch_size, seed, flip_margin, progress, precision=precision,
@@ -433,7 +431,7 @@ def _refine_cloud(pts, init, net, mode, batch_size, seed, flip_margin, progress,
                   thin_voxel: float | None = None):
     """:func:`refine_normals_array` on one validated cloud (or tile); ``init`` None or unit normals;
     ``closed_hint``, ``thin_voxel``: see :func:`ocmg_o3d.initializer._initial_normals` (with the caller's
-    normals, ``None`` is decided here as for a cloud in its scanner's frame).
+    normals, :func:`_refine_array` gives the verdict).
 
     Isolated points (:func:`ocmg_o3d.initializer.isolated_points`) are left
     out: the others get the normals they would get without them; each
@@ -492,13 +490,11 @@ def _refine_cloud(pts, init, net, mode, batch_size, seed, flip_margin, progress,
         # hollow sphere of BENCHMARKS.md section 4r: 0.1 % of the points reversed, oriented 2.03 -> 4.83)
         check = check and oriented.across is None
     elif not parts:  # the caller's initial normals: the same test on its points
-        from .initializer import choose_k, noise_statistic, station_voxel, widen_k
+        from .initializer import choose_k, noise_statistic, widen_k
 
         uq = np.unique(pts, axis=0)
         sparse_lines = widen_k(uq, choose_k(noise_statistic(uq, seed=seed), len(uq)), seed=seed)[2]
-        if thin_voxel is None:
-            thin_voxel = 0.0 if rays is not None else station_voxel(pts, seed=seed)
-        thinned = not sparse_lines and bool(thin_voxel)
+        thinned = not sparse_lines and bool(thin_voxel)  # (_refine_array decides it for the caller's normals)
     if (sparse_lines or thinned) and not parts:  # (parts, which return votes, are not gated; no caller asks for them)
         # scanlines that one doubling of k does not span (a VLP-16's sweep, one or merged): the selector's fits of
         # 16-32 points and the network's patches lie along rings, unlike anything they were trained on, and turn
